@@ -165,6 +165,9 @@ class Run:
     runs: int = _f(10, "runs", ge=1, doc="Monte-Carlo runs")
     seed: int = _f(0, "", ge=0, le=2**63 - 1,
                    doc="seed; run r depends only on (configuration, seed, r)")
+    record_every: int = _f(1, "steps", ge=0,
+                           doc="keep the trajectories of every K-th step (0: per-run and "
+                               "per-vehicle summaries only; the summaries always use every step)")
 
 
 @dataclass(frozen=True)

@@ -24,39 +24,49 @@ def enabled() -> bool:
     return numba is not None and os.environ.get("CEGT_KERNELS", "numba") != "numpy"
 
 
-def _mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base,
-                 efficiency_base, penalty, d_safe, length, v_min, v_max):
-    """Best trial speed per vehicle: the loop form of policies.cegt.mutate (same operations).
+def _jit(function, **options):
+    """`function` compiled (cached on disk) when numba is there, else itself (never called then)."""
+    return numba.njit(cache=True, nogil=True, **options)(function) if numba is not None else function
+
+
+def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
+                   penalty, d_safe, length, v_min, v_max, score):
+    """One vehicle's best trial speed (eq. 23-25): the loop form of policies.cegt.mutate.
 
     The trial loop is branch-free (infeasible trials are masked to -inf afterwards) so that the
-    compiler vectorises it; the first maximum wins, as numpy's argmax.
+    compiler vectorises it; the first maximum wins, as numpy's argmax. `score` is scratch space.
     """
+    finite = np.isfinite(g)
+    for k in range(offsets.size):
+        t = vi + offsets[k]
+        d = g + (vl - t) * horizon
+        s = safety_base / max(d, 1.0) if finite else 0.0
+        v_avg = (rest + t) / n
+        e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
+        c = penalty if d + length < d_safe else 0.0
+        total = s + e + c + ex
+        score[k] = total if (t >= v_min and t <= v_max) else -np.inf
+    best = 0
+    for k in range(1, offsets.size):
+        if score[k] > score[best]:
+            best = k
+    return vi + offsets[best]
+
+
+_best_trial = _jit(_best_trial_py, inline="always")
+
+
+def _mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base,
+                 efficiency_base, penalty, d_safe, length, v_min, v_max):
+    """Best trial speed of every vehicle (see _best_trial)."""
     b_runs, n_veh = v.shape
-    k_trials = offsets.size
     out = np.empty((b_runs, n_veh))
-    score = np.empty(k_trials)
+    score = np.empty(offsets.size)
     for b in range(b_runs):
         for i in range(n_veh):
-            vi = v[b, i]
-            g = gap[b, i]
-            vl = v_leader[b, i]
-            rest = v_sum[b] - vi
-            ex = extra[b, i]
-            finite = np.isfinite(g)
-            for k in range(k_trials):
-                t = vi + offsets[k]
-                d = g + (vl - t) * horizon
-                s = safety_base / max(d, 1.0) if finite else 0.0
-                v_avg = (rest + t) / n
-                e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
-                c = penalty if d + length < d_safe else 0.0
-                total = s + e + c + ex
-                score[k] = total if (t >= v_min and t <= v_max) else -np.inf
-            best = 0
-            for k in range(1, k_trials):
-                if score[k] > score[best]:
-                    best = k
-            out[b, i] = vi + offsets[best]
+            out[b, i] = _best_trial(v[b, i], gap[b, i], v_leader[b, i], v_sum[b] - v[b, i],
+                                    extra[b, i], offsets, n, horizon, safety_base,
+                                    efficiency_base, penalty, d_safe, length, v_min, v_max, score)
     return out
 
 
@@ -76,59 +86,98 @@ def mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base
         float(v_min), float(v_max))
 
 
-def _neighbours(x, lane, target, length, periodic, period):
-    """Leader/follower of every vehicle: the loop form of road.neighbours (same order of ties).
+def _sort_stable_py(lane, x, count, order):
+    """order[:count] = entries 0..count-1 sorted by (lane, x), ties in index order: numpy's
+    lexsort((index, x, lane)). Insertion sort for the few entries of a small fleet (no
+    allocation), two stable merge sorts otherwise. Pass lane = None-like zeros to sort by x only."""
+    if count <= 32:
+        for p in range(count):
+            e = p
+            q = p
+            while q > 0:
+                f = order[q - 1]
+                if lane[f] > lane[e] or (lane[f] == lane[e] and x[f] > x[e]):
+                    order[q] = f
+                    q -= 1
+                else:
+                    break
+            order[q] = e
+        return
+    by_x = np.argsort(x[:count], kind="mergesort")
+    order[:count] = by_x[np.argsort(lane[:count][by_x], kind="mergesort")]
 
-    Entries (vehicle, occupied lane) are ordered by vehicle, stably sorted by x and then by lane,
-    which is numpy's lexsort((vehicle, x, lane)); a changing vehicle keeps the nearer neighbour of
-    its two lanes, its origin lane winning a tie. On a ring (`periodic`; x already wrapped into
-    [0, period)) each lane's last entry follows its first, across the seam.
+
+_sort_stable = _jit(_sort_stable_py)
+
+
+def _neighbours_run_py(x, lane, target, length, periodic, period, leader, follower, gap,
+                       gap_behind, e_veh, e_lane, e_x, order):
+    """One run of road.neighbours as a loop (same order of ties); returns the entry count.
+
+    Entries (vehicle, occupied lane) are ordered by vehicle, stably sorted by (lane, x), which is
+    numpy's lexsort((vehicle, x, lane)); a changing vehicle keeps the nearer neighbour of its two
+    lanes, its origin lane winning a tie. On a ring (`periodic`; x already wrapped into
+    [0, period)) each lane's last entry follows its first, across the seam. The sorted entries
+    stay in e_* and order for the caller (lane-change gap queries).
     """
-    b_runs, n = x.shape
-    leader = np.full((b_runs, n), -1, dtype=np.int64)
-    follower = np.full((b_runs, n), -1, dtype=np.int64)
-    gap = np.full((b_runs, n), np.inf)
-    gap_behind = np.full((b_runs, n), np.inf)
-    m = 2 * n
-    e_veh = np.empty(m, dtype=np.int64)
-    e_lane = np.empty(m, dtype=np.int64)
-    e_x = np.empty(m)
-    for b in range(b_runs):
-        count = 0
-        for i in range(n):
+    n = x.size
+    leader[:] = -1
+    follower[:] = -1
+    gap[:] = np.inf
+    gap_behind[:] = np.inf
+    count = 0
+    for i in range(n):
+        e_veh[count] = i
+        e_lane[count] = lane[i]
+        e_x[count] = x[i]
+        count += 1
+        if target[i] != lane[i]:
             e_veh[count] = i
-            e_lane[count] = lane[b, i]
-            e_x[count] = x[b, i]
+            e_lane[count] = target[i]
+            e_x[count] = x[i]
             count += 1
-            if target[b, i] != lane[b, i]:
-                e_veh[count] = i
-                e_lane[count] = target[b, i]
-                e_x[count] = x[b, i]
-                count += 1
-        by_x = np.argsort(e_x[:count], kind="mergesort")
-        order = by_x[np.argsort(e_lane[:count][by_x], kind="mergesort")]
-        first = 0  # sorted position where the current lane's entries start
-        for p in range(count - 1 + periodic):
-            lo = order[p]
-            if p == count - 1 or e_lane[lo] != e_lane[order[p + 1]]:
-                # p is its lane's last entry: on a ring it follows the lane's first entry.
-                start, first = first, p + 1
-                if not periodic or start == p:
-                    continue
-                hi = order[start]
-                d = e_x[hi] + period - e_x[lo] - length
-            else:
-                hi = order[p + 1]
-                d = e_x[hi] - e_x[lo] - length
-            behind, ahead = e_veh[lo], e_veh[hi]
-            # Of a changing vehicle's two lanes the nearer neighbour wins, the origin lane a tie.
-            if d < gap[b, behind] or (d == gap[b, behind] and e_lane[lo] == lane[b, behind]):
-                gap[b, behind] = d
-                leader[b, behind] = ahead
-            if d < gap_behind[b, ahead] or (d == gap_behind[b, ahead]
-                                            and e_lane[hi] == lane[b, ahead]):
-                gap_behind[b, ahead] = d
-                follower[b, ahead] = behind
+    _sort_stable(e_lane, e_x, count, order)
+    first = 0  # sorted position where the current lane's entries start
+    for p in range(count - 1 + periodic):
+        lo = order[p]
+        if p == count - 1 or e_lane[lo] != e_lane[order[p + 1]]:
+            # p is its lane's last entry: on a ring it follows the lane's first entry.
+            start, first = first, p + 1
+            if not periodic or start == p:
+                continue
+            hi = order[start]
+            d = e_x[hi] + period - e_x[lo] - length
+        else:
+            hi = order[p + 1]
+            d = e_x[hi] - e_x[lo] - length
+        behind, ahead = e_veh[lo], e_veh[hi]
+        # Of a changing vehicle's two lanes the nearer neighbour wins, the origin lane a tie.
+        if d < gap[behind] or (d == gap[behind] and e_lane[lo] == lane[behind]):
+            gap[behind] = d
+            leader[behind] = ahead
+        if d < gap_behind[ahead] or (d == gap_behind[ahead] and e_lane[hi] == lane[ahead]):
+            gap_behind[ahead] = d
+            follower[ahead] = behind
+    return count
+
+
+_neighbours_run = _jit(_neighbours_run_py)
+
+
+def _neighbours(x, lane, target, length, periodic, period):
+    """road.neighbours for every run (see _neighbours_run)."""
+    b_runs, n = x.shape
+    leader = np.empty((b_runs, n), dtype=np.int64)
+    follower = np.empty((b_runs, n), dtype=np.int64)
+    gap = np.empty((b_runs, n))
+    gap_behind = np.empty((b_runs, n))
+    e_veh = np.empty(2 * n, dtype=np.int64)
+    e_lane = np.empty(2 * n, dtype=np.int64)
+    e_x = np.empty(2 * n)
+    order = np.empty(2 * n, dtype=np.int64)
+    for b in range(b_runs):
+        _neighbours_run(x[b], lane[b], target[b], length, periodic, period, leader[b],
+                        follower[b], gap[b], gap_behind[b], e_veh, e_lane, e_x, order)
     return leader, follower, gap, gap_behind
 
 
@@ -183,36 +232,46 @@ def uniform_grid(seed: int, purpose: int, runs: np.ndarray, step: int, n: int,
                                   np.int64(n), np.int64(draw))
 
 
+def _vicinity_run_py(s, reward, radius, period, out, order, zeros):
+    """One run of policies.cegt.best_in_vicinity as a loop: the highest reward within `radius`,
+    itself then the lowest index on ties. Walks outward in sorted order round the cycle of road
+    positions s in [0, period), a distance d < 0 across the seam counting as d + period (inf on
+    an open road), and stops at the first vehicle out of reach, so the cost is O(N k).
+    `order` is scratch space, `zeros` an all-zero int array (sort by s alone)."""
+    n = s.size
+    _sort_stable(zeros, s, n, order)
+    for p in range(n):
+        i = order[p]
+        best_r = reward[i]
+        best_j = i
+        own = True
+        for direction in (1, -1):
+            for k in range(1, n):
+                q = (p + direction * k) % n
+                d = s[order[q]] - s[i] if direction > 0 else s[i] - s[order[q]]
+                if d < 0:
+                    d = d + period
+                if d > radius:
+                    break
+                j = order[q]
+                r = reward[j]
+                if r > best_r or (r == best_r and not own and j < best_j):
+                    best_r = r
+                    best_j = j
+                    own = False
+        out[i] = best_j
+
+
+_vicinity_run = _jit(_vicinity_run_py)
+
+
 def _best_in_vicinity(s, reward, radius, period):
-    """policies.cegt.best_in_vicinity as a loop: the highest reward within `radius`, itself then the
-    lowest index on ties. Walks outward in sorted order round the cycle of road positions s in
-    [0, period), a distance d < 0 across the seam counting as d + period (inf on an open road), and
-    stops at the first vehicle out of reach, so the cost is O(N k)."""
     b_runs, n = s.shape
     out = np.empty((b_runs, n), dtype=np.int64)
+    order = np.empty(n, dtype=np.int64)
+    zeros = np.zeros(n, dtype=np.int64)
     for b in range(b_runs):
-        order = np.argsort(s[b], kind="mergesort")
-        xs = s[b][order]
-        for p in range(n):
-            i = order[p]
-            best_r = reward[b, i]
-            best_j = i
-            own = True
-            for direction in (1, -1):
-                for k in range(1, n):
-                    q = (p + direction * k) % n
-                    d = xs[q] - xs[p] if direction > 0 else xs[p] - xs[q]
-                    if d < 0:
-                        d = d + period
-                    if d > radius:
-                        break
-                    j = order[q]
-                    r = reward[b, j]
-                    if r > best_r or (r == best_r and not own and j < best_j):
-                        best_r = r
-                        best_j = j
-                        own = False
-            out[b, i] = best_j
+        _vicinity_run(s[b], reward[b], radius, period, out[b], order, zeros)
     return out
 
 
@@ -226,3 +285,87 @@ def best_in_vicinity(x, reward, radius, period=np.inf) -> np.ndarray:
     return _best_in_vicinity_compiled(np.ascontiguousarray(x, dtype=np.float64),
                                            np.ascontiguousarray(reward, dtype=np.float64),
                                            float(radius), float(period))
+
+
+def _leaf_sum_py(a, lo, n):
+    """numpy's pairwise summation of at most 128 values: eight partial sums, then the rest."""
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+_leaf_sum = _jit(_leaf_sum_py, inline="always")
+
+
+def _pairwise_sum_py(a, lo, n):
+    """a[lo:lo + n].sum() exactly as numpy adds a contiguous row: above 128 values numpy adds the
+    sums of two halves (the first a multiple of 8 long), recursively. The recursion is unrolled
+    onto a stack here (numba cannot cache a recursive function)."""
+    if n <= 128:
+        return _leaf_sum(a, lo, n)
+    starts = np.empty(64, dtype=np.int64)
+    sizes = np.empty(64, dtype=np.int64)
+    stage = np.empty(64, dtype=np.int64)
+    values = np.empty(64)
+    top, held = 0, 0
+    starts[0], sizes[0], stage[0] = lo, n, 0
+    while top >= 0:
+        start, size = starts[top], sizes[top]
+        if size <= 128:
+            values[held] = _leaf_sum(a, start, size)
+            held += 1
+            top -= 1
+            continue
+        half = size // 2
+        half -= half % 8
+        if stage[top] < 2:  # push the first half, then the second
+            first = stage[top] == 0
+            stage[top] += 1
+            top += 1
+            starts[top] = start if first else start + half
+            sizes[top] = half if first else size - half
+            stage[top] = 0
+        else:  # both halves are summed: combine them
+            values[held - 2] = values[held - 2] + values[held - 1]
+            held -= 1
+            top -= 1
+    return values[0]
+
+
+_pairwise_sum = _jit(_pairwise_sum_py)
+
+
+def _uniform_at_py(head, run, step, vehicle, draw):
+    """cegt.random.uniform of one coordinate, `head` = _mix(seed ^ purpose << 48)."""
+    z = _mix(_mix(_mix(_mix(head ^ np.uint64(run)) ^ np.uint64(step)) ^ np.uint64(vehicle))
+             ^ np.uint64(draw))
+    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
+
+
+_uniform_at = _jit(_uniform_at_py, inline="always")
+
+
+def stream_head(seed: int, purpose: int) -> np.uint64:
+    """The seed-and-purpose part of the hash chain of cegt.random (see _uniform_at)."""
+    with np.errstate(over="ignore"):
+        return _mix_py(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))

@@ -26,60 +26,77 @@ def ttc_signed(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) ->
     return np.where(np.isfinite(gap) | (gap <= 0), value, np.nan)
 
 
-def run_summary(rec: dict[str, np.ndarray], events: np.ndarray, contact_steps: np.ndarray,
-                dt: float, ttc_threshold: float) -> dict[str, np.ndarray]:
-    """Per-run metrics over steps 1..T (what the policy produced), arrays shaped (runs,).
+class Totals:
+    """What the per-run and per-vehicle summaries need, accumulated step by step (steps 1..T).
 
-    `rec` holds recorded arrays shaped (steps + 1, runs, vehicles).
+    The summaries are made from these running totals rather than from stored trajectories, so
+    they are exact whatever is recorded (every step, every K-th, or nothing).
     """
-    after = {k: v[1:] for k, v in rec.items()}
-    gap = np.where(np.isfinite(after["gap"]), after["gap"], np.nan)
-    below = after["ttc"] < ttc_threshold
-    imitation = after["kind"] == 1
-    evolutionary = np.isin(after["kind"], (1, 2))
-    with np.errstate(invalid="ignore"):
-        share = np.where(evolutionary.any(axis=(0, 2)),
-                         imitation.sum(axis=(0, 2)) / np.maximum(evolutionary.sum(axis=(0, 2)), 1),
-                         np.nan)
-    return {
-        "collisions": events.astype(np.int64),
-        "contact_steps": contact_steps.astype(np.int64),
-        "min_gap": _nanmin(gap, axis=(0, 2)),
-        "min_ttc": after["ttc"].min(axis=(0, 2)),
-        "time_ttc_below_4s": below.any(axis=2).sum(axis=0) * dt,
-        "pair_time_ttc_below_4s": below.sum(axis=(0, 2)) * dt,
-        "mean_speed": _per_run(after["v"]).mean(axis=1),
-        "total_reward": rec["cum_reward"][-1].sum(axis=1),
-        "lane_changes": rec["lane_changes"][-1].sum(axis=1).astype(np.int64),
-        "imitation_share": share,
-    }
 
+    def __init__(self, shape: tuple[int, int], ttc_threshold: float):
+        b, n = shape
+        self.threshold = ttc_threshold
+        self.steps = 0
+        self.v_sum = np.zeros((b, n))
+        self.min_ttc = np.full((b, n), np.inf)
+        self.min_gap = np.full((b, n), np.inf)
+        self.below = np.zeros((b, n), dtype=np.int64)  # steps with TTC below the threshold
+        self.any_below = np.zeros(b, dtype=np.int64)  # steps with any vehicle of the run below
+        self.imitation = np.zeros(b, dtype=np.int64)
+        self.evolutionary = np.zeros(b, dtype=np.int64)
+        self.events_run = np.zeros(b, dtype=np.int64)
+        self.events_vehicle = np.zeros((b, n), dtype=np.int64)
+        self.contact = np.zeros(b, dtype=np.int64)
+        self.cum_reward = np.zeros((b, n))
+        self.lane_changes = np.zeros((b, n), dtype=np.int64)
 
-def vehicle_summary(rec: dict[str, np.ndarray], events_per_vehicle: np.ndarray,
-                    dt: float, ttc_threshold: float) -> dict[str, np.ndarray]:
-    """Per-vehicle metrics over steps 1..T, arrays shaped (runs, vehicles)."""
-    after = {k: v[1:] for k, v in rec.items()}
-    return {
-        "mean_speed": after["v"].mean(axis=0),
-        "total_reward": rec["cum_reward"][-1],
-        "collisions": events_per_vehicle.astype(np.int64),
-        "min_ttc": after["ttc"].min(axis=0),
-        "time_ttc_below_4s": (after["ttc"] < ttc_threshold).sum(axis=0) * dt,
-        "lane_changes": rec["lane_changes"][-1].astype(np.int64),
-    }
+    def add(self, frame: dict[str, np.ndarray], events_vehicle: np.ndarray,
+            row: dict[str, np.ndarray]) -> None:
+        """One step: its recorded fields, new collision events per vehicle, per-run rows."""
+        self.steps += 1
+        self.v_sum += frame["v"]
+        ttc = frame["ttc"]
+        np.minimum(self.min_ttc, ttc, out=self.min_ttc)
+        np.minimum(self.min_gap, np.where(np.isnan(frame["gap"]), np.inf, frame["gap"]),
+                   out=self.min_gap)
+        below = ttc < self.threshold
+        self.below += below
+        self.any_below += below.any(axis=1)
+        kind = frame["kind"]
+        self.imitation += (kind == 1).sum(axis=1)
+        self.evolutionary += ((kind == 1) | (kind == 2)).sum(axis=1)
+        self.events_run += row["collision_events"]
+        self.events_vehicle += events_vehicle
+        self.contact += row["colliding_pairs"]
+        self.cum_reward, self.lane_changes = frame["cum_reward"], frame["lane_changes"]
 
+    def run_summary(self, dt: float) -> dict[str, np.ndarray]:
+        """Per-run metrics over steps 1..T, arrays shaped (runs,)."""
+        n = self.v_sum.shape[1]
+        with np.errstate(invalid="ignore"):
+            share = np.where(self.evolutionary > 0,
+                             self.imitation / np.maximum(self.evolutionary, 1), np.nan)
+        min_gap = self.min_gap.min(axis=1)
+        return {
+            "collisions": self.events_run.copy(),
+            "contact_steps": self.contact.copy(),
+            "min_gap": np.where(np.isinf(min_gap), np.nan, min_gap),
+            "min_ttc": self.min_ttc.min(axis=1),
+            "time_ttc_below_4s": self.any_below * dt,
+            "pair_time_ttc_below_4s": self.below.sum(axis=1) * dt,
+            "mean_speed": self.v_sum.sum(axis=1) / (max(self.steps, 1) * n),
+            "total_reward": self.cum_reward.sum(axis=1),
+            "lane_changes": self.lane_changes.sum(axis=1).astype(np.int64),
+            "imitation_share": share,
+        }
 
-def _per_run(values: np.ndarray) -> np.ndarray:
-    """(steps, runs, vehicles) -> (runs, steps * vehicles) with each run's values contiguous.
-
-    numpy sums over several axes in an order that depends on the array's shape, so a per-run mean
-    over axes (0, 2) changed in the last bit with the number of runs batched together; reducing
-    one contiguous row per run does not.
-    """
-    return np.ascontiguousarray(np.moveaxis(values, 1, 0)).reshape(values.shape[1], -1)
-
-
-def _nanmin(values: np.ndarray, axis) -> np.ndarray:
-    """Minimum ignoring NaN; NaN where everything is NaN (no leader at any step)."""
-    filled = np.where(np.isnan(values), np.inf, values).min(axis=axis)
-    return np.where(np.isinf(filled), np.nan, filled)
+    def vehicle_summary(self, dt: float) -> dict[str, np.ndarray]:
+        """Per-vehicle metrics over steps 1..T, arrays shaped (runs, vehicles)."""
+        return {
+            "mean_speed": self.v_sum / max(self.steps, 1),
+            "total_reward": np.array(self.cum_reward),
+            "collisions": self.events_vehicle.copy(),
+            "min_ttc": self.min_ttc.copy(),
+            "time_ttc_below_4s": self.below * dt,
+            "lane_changes": np.array(self.lane_changes, dtype=np.int64),
+        }

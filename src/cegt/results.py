@@ -20,7 +20,7 @@ import pandas as pd
 
 from .config import Config, ConfigError, dumps_toml, load_toml
 from .policies.base import DECISION_NAMES
-from .simulate import BatchResult
+from .simulate import RING_FIELDS, TRAJECTORY_FIELDS, BatchResult
 
 TABLES = ("trajectories", "runs", "vehicles", "steps")
 # Columns every reader relies on (README, "Output format"); a table without one of them was not
@@ -79,20 +79,29 @@ def _policy_column(name: str, size: int, policies: tuple[str, ...]) -> pd.Catego
     return pd.Categorical.from_codes(np.full(size, policies.index(name)), categories=list(policies))
 
 
+def trajectory_table(config: Config, policy: str, block: dict[str, np.ndarray],
+                     kept: np.ndarray, runs: np.ndarray, policies: tuple[str, ...]) -> pd.DataFrame:
+    """Kept steps (kept steps, runs, vehicles) as rows ordered by (run, step, vehicle)."""
+    t1, b, n = len(kept), len(runs), config.vehicles.n_vehicles
+    traj = {k: np.swapaxes(v, 0, 1).reshape(-1) for k, v in block.items()}
+    stepi = np.tile(np.repeat(kept, n), b)
+    kind = traj.pop("kind", np.zeros(0, np.int8)).astype(np.int64)
+    return pd.DataFrame({
+        "policy": _policy_column(policy, stepi.size, policies), "run": np.repeat(runs, t1 * n),
+        "step": stepi, "t": stepi * config.dynamics.dt,
+        "vehicle": np.tile(np.arange(1, n + 1), b * t1), **traj,
+        "decision": pd.Categorical.from_codes(kind, categories=list(DECISION_NAMES)),
+    })
+
+
 def tables(config: Config, policy: str, batch: BatchResult, seed: int,
            policies: tuple[str, ...]) -> dict[str, pd.DataFrame]:
     """The four tables of one policy's batch, rows ordered by (run, step, vehicle)."""
-    t1, b, n = batch.trajectories["x"].shape
+    t1 = config.n_steps + 1
+    b, n = len(batch.runs), config.vehicles.n_vehicles
     dt = config.dynamics.dt
-    traj = {k: np.swapaxes(v, 0, 1).reshape(-1) for k, v in batch.trajectories.items()}
-    run = np.repeat(batch.runs, t1 * n)
-    stepi = np.tile(np.repeat(np.arange(t1), n), b)
-    kind = traj.pop("kind").astype(np.int64)
-    trajectories = pd.DataFrame({
-        "policy": _policy_column(policy, run.size, policies), "run": run, "step": stepi,
-        "t": stepi * dt, "vehicle": np.tile(np.arange(1, n + 1), b * t1), **traj,
-        "decision": pd.Categorical.from_codes(kind, categories=list(DECISION_NAMES)),
-    })
+    block = batch.trajectories or empty_block(config)
+    trajectories = trajectory_table(config, policy, block, batch.kept_steps, batch.runs, policies)
     steps = pd.DataFrame({
         "policy": _policy_column(policy, b * t1, policies), "run": np.repeat(batch.runs, t1),
         "step": np.tile(np.arange(t1), b), "t": np.tile(np.arange(t1), b) * dt,
@@ -104,6 +113,18 @@ def tables(config: Config, policy: str, batch: BatchResult, seed: int,
         "vehicle": np.tile(np.arange(1, n + 1), b),
         **{k: v.reshape(-1) for k, v in batch.vehicle_summary.items()}})
     return {"trajectories": trajectories, "runs": runs, "vehicles": vehicles, "steps": steps}
+
+
+def empty_block(config: Config) -> dict[str, np.ndarray]:
+    """No kept step: every trajectory field with zero rows, so the table keeps its columns."""
+    n = config.vehicles.n_vehicles
+    ints = {"lane", "target_lane", "lane_changes"}
+    out = {}
+    for name in TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ()):
+        dtype = np.int8 if name == "kind" else bool if name in ("in_collision", "changing_lane") \
+            else np.int64 if name in ints else float
+        out[name] = np.zeros((0, 0, n), dtype=dtype)
+    return out
 
 
 def concat(parts: list[dict[str, pd.DataFrame]]) -> dict[str, pd.DataFrame]:

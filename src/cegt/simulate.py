@@ -194,20 +194,18 @@ TRAJECTORY_FIELDS = ("lane", "target_lane", "x", "y", "v", "a", "vy", "ay", "ste
                      "causal_influence", "p_imitation", "kind", "in_collision", "changing_lane",
                      "lane_changes")
 RING_FIELDS = ("x_road",)  # recorded on a ring road only: x mod road.length (x is the odometer)
+DERIVED = ("steering", "x_road")  # made from the other fields when a block of steps is kept
 
 
-def _snapshot(config: Config, state: State, nb: Neighbours, y, vy, ay, rec: StepRecord | None):
-    """The trajectory fields of one recorded step, arrays (runs, vehicles)."""
+def _snapshot(state: State, nb: Neighbours, y, vy, ay, rec: StepRecord | None):
+    """The recorded fields of one step (but DERIVED), arrays (runs, vehicles)."""
     v_leader = np.where(nb.leader >= 0, gather(state.v, nb.leader), np.nan)
     gap = np.where(np.isfinite(nb.gap), nb.gap, np.nan)
     zeros = np.zeros(state.shape)
     terms = rec.terms if rec is not None else {}
-    out = {
+    return {
         "lane": state.lane, "target_lane": state.target_lane, "x": state.x, "y": y, "v": state.v,
-        "a": state.a, "vy": vy, "ay": ay,
-        "steering": lanechange.steering_angle(state.v, state.a, vy, ay,
-                                              config.lane_change.wheelbase),
-        "gap": gap,
+        "a": state.a, "vy": vy, "ay": ay, "gap": gap,
         "ttc": metrics.ttc(gap, state.v, np.nan_to_num(v_leader)),
         "ttc_signed": metrics.ttc_signed(nb.gap, state.v, np.nan_to_num(v_leader)),
         "reward": state.reward if rec is not None else zeros,
@@ -224,18 +222,105 @@ def _snapshot(config: Config, state: State, nb: Neighbours, y, vy, ay, rec: Step
         "changing_lane": state.changing,
         "lane_changes": state.lane_changes,
     }
-    if config.road.periodic:
-        out["x_road"] = wrap(state.x, config.road.length)
+
+
+def _step_row(state: State, rec: StepRecord) -> dict[str, np.ndarray]:
+    b = state.shape[0]
+    row = {"c_bar": state.c_bar, "e_causal": rec.e_causal,
+           "colliding_pairs": rec.pairs.per_run(b), "collision_events": rec.events.per_run(b)}
+    row.update(rec.decision.diagnostics)
+    return row
+
+
+def kept_steps(config: Config) -> np.ndarray:
+    """The steps whose trajectories are kept: every `run.record_every`-th from 0 (none if 0)."""
+    every = config.run.record_every
+    return np.arange(0, config.n_steps + 1, every) if every else np.zeros(0, dtype=np.int64)
+
+
+def complete_block(config: Config, block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Kept steps (steps, runs, vehicles) with the DERIVED fields added, in TRAJECTORY_FIELDS
+    order (steering from the path, eq. 27-28; x_road on a ring)."""
+    out = {}
+    for name in TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ()):
+        if name == "steering":
+            out[name] = lanechange.steering_angle(block["v"], block["a"], block["vy"], block["ay"],
+                                                  config.lane_change.wheelbase)
+        elif name == "x_road":
+            out[name] = wrap(block["x"], config.road.length)
+        else:
+            out[name] = block[name]
     return out
+
+
+Sink = Callable[[dict[str, np.ndarray], np.ndarray], None]  # (kept block, its step indices)
+
+
+class Recorder:
+    """Keeps the kept steps' fields (`kept_steps`) and the running totals of the summaries.
+
+    With a `sink`, kept steps are handed over in blocks of about `block_rows` rows (vehicle-steps)
+    and dropped, so a long run of many vehicles never holds its whole trajectory.
+    """
+
+    def __init__(self, config: Config, shape: tuple[int, int], sink: Sink | None = None,
+                 block_rows: int = 1 << 20):
+        self.config, self.sink = config, sink
+        self.kept = set(kept_steps(config).tolist())
+        self.block_steps = max(1, block_rows // max(shape[0] * shape[1], 1))
+        self.frames: list[dict[str, np.ndarray]] = []
+        self.frame_steps: list[int] = []
+        self.rows: list[dict[str, np.ndarray]] = []
+        self.totals = metrics.Totals(shape, config.metrics.ttc_threshold)
+
+    def add(self, t: int, frame: dict[str, np.ndarray], row: dict[str, np.ndarray],
+            events_vehicle: np.ndarray | None = None) -> None:
+        if t > 0:
+            self.totals.add(frame, events_vehicle, row)
+        self.rows.append(row)
+        if t in self.kept:
+            self.frames.append(frame)
+            self.frame_steps.append(t)
+            if self.sink is not None and len(self.frames) >= self.block_steps:
+                self._flush()
+
+    def _stacked(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        fields = self.frames[0].keys() if self.frames else ()
+        block = {k: np.stack([f[k] for f in self.frames]) for k in fields}
+        steps = np.asarray(self.frame_steps, dtype=np.int64)
+        self.frames, self.frame_steps = [], []
+        return (complete_block(self.config, block) if steps.size else {}), steps
+
+    def _flush(self) -> None:
+        block, steps = self._stacked()
+        if steps.size:
+            self.sink(block, steps)
+
+    def result(self, runs: np.ndarray) -> BatchResult:
+        if self.sink is not None:
+            self._flush()
+            trajectories, kept = {}, np.zeros(0, dtype=np.int64)
+        else:
+            trajectories, kept = self._stacked()
+        b = len(runs)
+        keys = sorted({k for row in self.rows for k in row})
+        steps = {k: np.stack([np.asarray(row.get(k, np.full(b, np.nan)), dtype=float)
+                              if k not in ("colliding_pairs", "collision_events")
+                              else np.asarray(row[k]) for row in self.rows]) for k in keys}
+        dt = self.config.dynamics.dt
+        return BatchResult(runs=runs, kept_steps=kept, trajectories=trajectories, steps=steps,
+                           run_summary=self.totals.run_summary(dt),
+                           vehicle_summary=self.totals.vehicle_summary(dt))
 
 
 @dataclass(frozen=True)
 class BatchResult:
-    """Recorded arrays of one batch: trajectories (steps + 1, runs, vehicles), per-step (steps + 1,
-    runs), per-run (runs,) and per-vehicle (runs, vehicles) summaries."""
+    """Recorded arrays of one batch: kept trajectories (kept steps, runs, vehicles), per-step
+    (steps + 1, runs), per-run (runs,) and per-vehicle (runs, vehicles) summaries."""
 
     runs: np.ndarray
-    trajectories: dict[str, np.ndarray]
+    kept_steps: np.ndarray  # the step index of each kept trajectory frame
+    trajectories: dict[str, np.ndarray]  # empty when a sink took them
     steps: dict[str, np.ndarray]
     run_summary: dict[str, np.ndarray]
     vehicle_summary: dict[str, np.ndarray]
@@ -243,47 +328,39 @@ class BatchResult:
 
 def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                    on_step: Callable[[], None] | None = None,
-                   advance: Advance | None = None) -> BatchResult:
-    """Simulate the given global run indices together and record every step.
+                   advance: Advance | None = None, sink: Sink | None = None) -> BatchResult:
+    """Simulate the given global run indices together, recording as `config.run` says.
 
-    `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1.
+    `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. CEGT and
+    EGT on the engine's own motion take the compiled step (`fused`), which gives the same bits.
+    `sink` (see Recorder) receives the kept trajectory blocks instead of the result.
     """
+    from . import fused
+
     runs = np.asarray(runs, dtype=np.int64)
     state = initial_state(config, seed, runs)
     b, n = state.shape
-    style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
     y, vy, ay = lateral(config, state.lane, state.target_lane, state.lc_elapsed)
     nb = neighbours(state.x, state.lane, state.target_lane, config.vehicles.length,
                     period_of(config.road))
     state = replace(state, leader=nb.leader)
-    frames = [_snapshot(config, state, nb, y, vy, ay, None)]
-    step_rows: list[dict[str, np.ndarray]] = [{
+    recorder = Recorder(config, (b, n), sink)
+    recorder.add(0, _snapshot(state, nb, y, vy, ay, None), {
         "c_bar": np.zeros(b), "e_causal": np.zeros(b), "colliding_pairs": np.zeros(b, np.int64),
-        "collision_events": np.zeros(b, np.int64)}]
-    events_run = np.zeros(b, np.int64)
-    events_vehicle = np.zeros((b, n), np.int64)
-    contact = np.zeros(b, np.int64)
+        "collision_events": np.zeros(b, np.int64)})
+    if fused.supports(config, policy, advance):
+        loop = fused.Loop(config, policy, seed, runs, state)
+        for t in range(1, config.n_steps + 1):
+            frame, row = loop.step()
+            recorder.add(t, frame, row, frame.pop("events"))
+            if on_step is not None:
+                on_step()
+        return recorder.result(runs)
+    style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
     for _ in range(config.n_steps):
         state, rec = step(config, policy, state, seed, runs, style, advance)
-        frames.append(_snapshot(config, state, rec.nb, rec.y, rec.vy, rec.ay, rec))
-        ev = rec.events
-        events_run += ev.per_run(b)
-        events_vehicle += ev.per_vehicle((b, n))
-        contact += rec.pairs.per_run(b)
-        row = {"c_bar": state.c_bar, "e_causal": rec.e_causal,
-               "colliding_pairs": rec.pairs.per_run(b), "collision_events": ev.per_run(b)}
-        row.update(rec.decision.diagnostics)
-        step_rows.append(row)
+        recorder.add(state.step, _snapshot(state, rec.nb, rec.y, rec.vy, rec.ay, rec),
+                     _step_row(state, rec), rec.events.per_vehicle((b, n)))
         if on_step is not None:
             on_step()
-    names = TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ())
-    trajectories = {k: np.stack([f[k] for f in frames]) for k in names}
-    keys = sorted({k for row in step_rows for k in row})
-    steps = {k: np.stack([np.asarray(row.get(k, np.full(b, np.nan)), dtype=float)
-                          if k not in ("colliding_pairs", "collision_events")
-                          else np.asarray(row[k]) for row in step_rows]) for k in keys}
-    m = config.metrics.ttc_threshold
-    return BatchResult(
-        runs=runs, trajectories=trajectories, steps=steps,
-        run_summary=metrics.run_summary(trajectories, events_run, contact, config.dynamics.dt, m),
-        vehicle_summary=metrics.vehicle_summary(trajectories, events_vehicle, config.dynamics.dt, m))
+    return recorder.result(runs)

@@ -1,0 +1,464 @@
+"""The compiled step of CEGT and EGT: one call advances every run of a batch by one step.
+
+`simulate.step` composes numpy functions and the policy's `decide`; each of its few hundred calls
+costs microseconds of dispatch, which at a few vehicles per run is most of the step. Here the same
+step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; SPEC.md 6 for lane-change starts) runs as one
+compiled loop over runs, in the same order of IEEE operations as its numpy twin (sums over vehicles
+follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
+(tests/test_fused.py). Two things stay in numpy, vectorised over the batch: the normal draws
+(log1p and cos) and P_imitation (tanh, eq. 17), because numpy's vectorised transcendental functions
+do not round as libm does.
+
+Used for CEGT and EGT when the kernels are on, the motion is the engine's own (not SUMO's) and the
+causal window never wraps within the run; everything else takes `simulate.step`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import causal, kernels, lanechange
+from .config import Config
+from .kernels import (_best_trial, _jit, _neighbours_run, _pairwise_sum, _sort_stable,
+                      _uniform_at, _vicinity_run)
+from .policies.base import DecisionKind, trial_offsets
+from .random import Purpose, normal
+
+FLOAT_FIELDS = ("x", "y", "v", "a", "vy", "ay", "gap", "ttc", "ttc_signed", "reward",
+                "reward_safety", "reward_efficiency", "reward_cooperation", "reward_collision",
+                "a_causal", "cum_reward", "causal_influence", "p_imitation")
+INT_FIELDS = ("lane", "target_lane", "kind", "in_collision", "changing_lane", "lane_changes",
+              "events")
+ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
+BLOCK = 64  # steps whose normal draws are made in one vectorised call
+IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
+
+
+def supports(config: Config, policy, advance) -> bool:
+    """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
+    from .policies.cegt import CEGT
+    from .policies.egt import EGT
+
+    window = config.causal.window
+    return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT)
+            and (window == 0 or window > config.n_steps))
+
+
+def _params(config: Config, n: int) -> np.ndarray:
+    """The constants of the step, in the order _step_py unpacks them."""
+    dyn, r, c, ev = config.dynamics, config.rewards, config.causal, config.evolution
+    lc, col = config.lane_change, config.collision
+    period = float(config.road.length) if config.road.periodic else np.inf
+    return np.array([
+        dyn.dt, dyn.a_min, dyn.a_max, dyn.v_min, dyn.v_max, col.min_spacing, lc.duration,
+        config.road.lane_width, config.vehicles.length, (n - 1) * r.gamma, -r.lam, ev.sigma,
+        ev.vicinity, r.safety_horizon, r.safety_base, r.efficiency_base, r.collision_penalty,
+        col.d_safe, col.lateral_threshold, col.slowdown, c.w_c, c.cm, lc.probability,
+        lc.time_gap, period, lc.duration - 1e-9], dtype=np.float64)
+
+
+def _wrap_py(x, period):
+    """road.wrap of one value: x mod period in [0, period)."""
+    s = x % period
+    return 0.0 if s >= period else s
+
+
+_wrap = _jit(_wrap_py, inline="always")
+
+
+def _clip_py(value, low, high):
+    """np.clip of one value (max, then min, as numpy's clip)."""
+    value = value if value > low else low
+    return value if value < high else high
+
+
+_clip = _jit(_clip_py, inline="always")
+
+
+def _horner_py(coef, t):
+    """np.polynomial.polynomial.polyval of one value (Horner, as numpy)."""
+    c0 = coef[coef.size - 1] + t * 0.0
+    for k in range(coef.size - 2, -1, -1):
+        c0 = coef[k] + c0 * t
+    return c0
+
+
+_horner = _jit(_horner_py, inline="always")
+
+
+def _segment(e_lane, order, count, lane):
+    """[start, stop) of `lane`'s entries among the entries sorted by (lane, x)."""
+    lo, hi = 0, count
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if e_lane[order[mid]] < lane:
+            lo = mid + 1
+        else:
+            hi = mid
+    start, hi = lo, count
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if e_lane[order[mid]] <= lane:
+            lo = mid + 1
+        else:
+            hi = mid
+    return start, lo
+
+
+_segment = _jit(_segment)
+
+
+def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapsed, lane_changes,
+             reward, cum_reward, leader, mom, c_bar, c_low, c_high, total_sum, keys, a_causal,
+             p_imitation, noise, offsets, pos_c, vel_c, acc_c, F, I, R):
+    """One step of every run, in place on the state arrays; returns this step's contact keys.
+
+    Follows simulate.step line for line (see its numbered comments); F, I and R receive the
+    recorded float fields, int fields (FLOAT_FIELDS, INT_FIELDS) and per-run rows (ROW_FIELDS).
+    """
+    (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
+     sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
+     slowdown, w_c, cm, lc_probability, lc_time_gap, period, done_at) = (
+        P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
+        P[14], P[15], P[16], P[17], P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25])
+    b_runs, n = x.shape
+    nf = float(n)
+    count_after = step + 1
+    x_new = np.empty(n)
+    s = np.empty(n)
+    cap = np.empty(n)
+    lap = np.zeros(n)
+    ln = np.empty(n, dtype=np.int64)
+    ldr = np.empty(n, dtype=np.int64)
+    flw = np.empty(n, dtype=np.int64)
+    gap = np.empty(n)
+    gap_b = np.empty(n)
+    e_veh = np.empty(2 * n, dtype=np.int64)
+    e_lane = np.empty(2 * n, dtype=np.int64)
+    e_x = np.empty(2 * n)
+    order = np.empty(2 * n, dtype=np.int64)
+    by_s = np.empty(n, dtype=np.int64)
+    zeros = np.zeros(n, dtype=np.int64)
+    best_j = np.empty(n, dtype=np.int64)
+    coop = np.empty(n)
+    v_new = np.empty(n)
+    slowed = np.empty(n)
+    in_pairs = np.zeros(n, dtype=np.int64)
+    rw = np.empty(n)
+    infl = np.empty(n)
+    score = np.empty(offsets.size)
+    pair_f = np.empty(4 * n + 4, dtype=np.int64)
+    pair_l = np.empty(4 * n + 4, dtype=np.int64)
+    new_keys = np.empty(64, dtype=np.int64)
+    n_keys = 0
+    h_coop, h_strategy, h_lane = heads[0], heads[1], heads[2]
+    for b in range(b_runs):
+        run = runs[b]
+        xb, vb = x[b], v[b]
+        # 1. Kinematics (eq. 1), the pass-through net, lane changes and lateral motion (eq. 28).
+        has_leader = False
+        for i in range(n):
+            x_new[i] = xb[i] + vb[i] * dt
+            has_leader = has_leader or leader[b, i] >= 0
+        if has_leader:
+            if periodic:
+                for i in range(n):
+                    j = leader[b, i]
+                    if j >= 0:
+                        d = _wrap(xb[j], period) - _wrap(xb[i], period)
+                        lap[i] = xb[j] - xb[i] - (d + period if d < 0 else d)
+                    else:
+                        lap[i] = 0.0
+            for _ in range(n):
+                for i in range(n):
+                    cap[i] = x_new[max(leader[b, i], 0)] - min_spacing
+                    if periodic:
+                        cap[i] = cap[i] - lap[i]
+                over = False
+                for i in range(n):
+                    if leader[b, i] >= 0 and x_new[i] > cap[i]:
+                        x_new[i] = cap[i]
+                        over = True
+                if not over:
+                    break
+        for i in range(n):
+            changing = target[b, i] != lane[b, i]
+            el = elapsed[b, i] + dt
+            done = changing and el >= done_at
+            ln[i] = target[b, i] if done else lane[b, i]
+            elapsed[b, i] = np.nan if (done or not changing) else el
+            s[i] = _wrap(x_new[i], period) if periodic else x_new[i]
+        # 2. Neighbours (one sort) and the decision (Algorithm 1).
+        count = _neighbours_run(s, ln, target[b], length, periodic, 0.0 if not periodic else period,
+                                ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order)
+        any_imitating = False
+        for i in range(n):
+            u = _uniform_at(h_coop, run, step + 1, i, 0)
+            coop[i] = coop_scale * (neg_lam * (c_low[b] + (c_high[b] - c_low[b]) * u))
+            any_imitating = any_imitating or (
+                _uniform_at(h_strategy, run, step + 1, i, 0) < p_imitation[b, i])
+        if any_imitating:
+            _vicinity_run(s, reward[b], vicinity, period, best_j, by_s, zeros)
+        v_sum = _pairwise_sum(vb, 0, n)
+        for i in range(n):
+            if _uniform_at(h_strategy, run, step + 1, i, 0) < p_imitation[b, i]:
+                tv = vb[best_j[i]] + sigma * noise[b, i]
+                I[2, b, i] = IMITATION
+            else:
+                vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
+                tv = _best_trial(vb[i], gap[i], vl, v_sum - vb[i], coop[i] + a_causal[b, i],
+                                 offsets, nf, horizon, safety_base, efficiency_base, penalty,
+                                 d_safe, length, v_min, v_max, score)
+                I[2, b, i] = MUTATION
+            # 3. Speeds (eq. 2).
+            acc = _clip((tv - vb[i]) / dt, a_min, a_max)
+            v_new[i] = _clip(vb[i] + acc * dt, v_min, v_max)
+        # 4. Collisions (eq. 31-32) by one sort of x, and their handling (Algorithm 2).
+        for i in range(n):
+            offset = (elapsed[b, i] if not np.isnan(elapsed[b, i]) else 0.0)
+            tau = offset if offset > 0.0 else 0.0
+            tau = tau if tau < duration else duration
+            active = not np.isnan(elapsed[b, i])
+            move = (target[b, i] - ln[i]) * width
+            F[1, b, i] = ln[i] * width + (_horner(pos_c, tau) * move if active else 0.0)
+            F[4, b, i] = _horner(vel_c, tau) * move if active else 0.0
+            F[5, b, i] = _horner(acc_c, tau) * move if active else 0.0
+        _sort_stable(zeros, s, n, by_s)
+        n_pairs = 0
+        for k in range(1, n):
+            close_any = False
+            for p in range(n if periodic else n - k):
+                q = (p + k) % n
+                i, j = by_s[p], by_s[q]
+                dx = s[j] - s[i] + (period if p + k >= n else 0.0) if periodic else s[j] - s[i]
+                if dx < d_safe:
+                    close_any = True
+                    if abs(F[1, b, j] - F[1, b, i]) < lateral_threshold:
+                        if n_pairs == pair_f.size:
+                            pair_f = np.concatenate((pair_f, np.empty_like(pair_f)))
+                            pair_l = np.concatenate((pair_l, np.empty_like(pair_l)))
+                        pair_f[n_pairs] = i
+                        pair_l[n_pairs] = j
+                        n_pairs += 1
+            if not close_any:
+                break
+        for i in range(n):
+            slowed[i] = v_new[i]
+            in_pairs[i] = 0
+            I[6, b, i] = 0
+        fresh = 0
+        for m in range(n_pairs):
+            f, lead = pair_f[m], pair_l[m]
+            vf, vl = v_new[f], v_new[lead]
+            slow_f = (vf if vf < vl else vl) * slowdown
+            slowed[f] = slowed[f] if slowed[f] < slow_f else slow_f
+            slow_l = vl * slowdown
+            slowed[lead] = slowed[lead] if slowed[lead] < slow_l else slow_l
+            in_pairs[f] += 1
+            in_pairs[lead] += 1
+            key = (b * n + min(f, lead)) * n + max(f, lead)
+            at = np.searchsorted(keys, key)
+            if not (at < keys.size and keys[at] == key):
+                fresh += 1
+                I[6, b, f] += 1
+                I[6, b, lead] += 1
+            if n_keys == new_keys.size:
+                new_keys = np.concatenate((new_keys, np.empty_like(new_keys)))
+            new_keys[n_keys] = key
+            n_keys += 1
+        for i in range(n):
+            v_new[i] = slowed[i] if slowed[i] > v_min else v_min
+        # 5. The realised step reward (eq. 10-15) and the causal module (eq. 3-9).
+        v_avg = _pairwise_sum(v_new, 0, n) / nf
+        for i in range(n):
+            vl = v_new[ldr[i]] if ldr[i] >= 0 else 0.0
+            ahead = gap[i] + (vl - v_new[i]) * horizon
+            safety = safety_base / (ahead if ahead > 1.0 else 1.0) if np.isfinite(ahead) else 0.0
+            efficiency = efficiency_base * (v_new[i] / v_avg if v_avg > 0 else 1.0)
+            collision = penalty * in_pairs[i]
+            r = 0.0 + safety
+            r = r + efficiency
+            r = r + coop[i]
+            r = r + a_causal[b, i]
+            r = r + collision
+            rw[i] = r
+            F[10, b, i], F[11, b, i] = safety, efficiency
+            F[12, b, i], F[13, b, i] = coop[i], collision
+            # TTC (eq. 30) of the recorded step, at the speeds applied.
+            g = gap[i] if np.isfinite(gap[i]) else np.nan
+            closing = v_new[i] - vl
+            value = g / closing if closing > 0 else np.inf
+            if np.isfinite(g) and g <= 0:
+                value = 0.0
+            F[7, b, i] = np.inf if np.isnan(g) else value
+            g = gap[i]
+            value = g / closing if closing != 0 else np.inf
+            if np.isfinite(g) and g <= 0:
+                value = 0.0
+            F[8, b, i] = value if (np.isfinite(g) or g <= 0) else np.nan
+            F[6, b, i] = g if np.isfinite(g) else np.nan
+            # Welford's update of the (position, reward) co-moments (causal.update).
+            if step == 0:
+                mom[5, b, i], mom[6, b, i] = x_new[i], r
+            pp, rr = x_new[i] - mom[5, b, i], r - mom[6, b, i]
+            dp, dr = pp - mom[0, b, i], rr - mom[1, b, i]
+            mom[0, b, i] = mom[0, b, i] + dp / count_after
+            mom[1, b, i] = mom[1, b, i] + dr / count_after
+            mom[2, b, i] = mom[2, b, i] + dp * (pp - mom[0, b, i])
+            mom[3, b, i] = mom[3, b, i] + dr * (rr - mom[1, b, i])
+            mom[4, b, i] = mom[4, b, i] + dp * (rr - mom[1, b, i])
+            corr = 0.0
+            if count_after >= 3:
+                mp, mr = mom[0, b, i] + mom[5, b, i], mom[1, b, i] + mom[6, b, i]
+                floor_p = 1e-12 * count_after * (mp * mp if mp * mp > 1e-300 else 1e-300)
+                floor_r = 1e-12 * count_after * (mr * mr if mr * mr > 1e-300 else 1e-300)
+                if mom[2, b, i] > floor_p and mom[3, b, i] > floor_r:
+                    corr = _clip(mom[4, b, i] / np.sqrt(mom[2, b, i] * mom[3, b, i]), -1.0, 1.0)
+            infl[i] = w_c * corr
+        c_bar_b = _pairwise_sum(infl, 0, n) / nf
+        total = _pairwise_sum(rw, 0, n)
+        mean_before = total_sum[b] / max(step, 1) if step > 0 else 0.0
+        numerator = total / nf * (cm + c_bar_b)
+        e_causal = numerator / mean_before if mean_before != 0 else 0.0
+        colliding = float(n_pairs)
+        if step == 0:
+            c_low[b], c_high[b] = colliding, colliding
+        else:
+            c_low[b] = c_low[b] if c_low[b] < colliding else colliding
+            c_high[b] = c_high[b] if c_high[b] > colliding else colliding
+        total_sum[b] = total_sum[b] + total
+        c_bar[b] = c_bar_b
+        R[0, b], R[1, b], R[2, b], R[3, b] = c_bar_b, e_causal, n_pairs, fresh
+        # 6. Lane-change starts (SPEC.md 6): both new gaps >= max(d_safe, time_gap * v).
+        for i in range(n):
+            tg = target[b, i]
+            if desired[b, i] != ln[i] and tg == ln[i] and (
+                    _uniform_at(h_lane, run, step + 1, i, 0) < lc_probability):
+                step_dir = 1 if desired[b, i] > ln[i] else -1
+                start, stop = _segment(e_lane, order, count, ln[i] + step_dir)
+                lo, hi = start, stop  # first entry of the lane at or ahead of s[i]
+                while lo < hi:
+                    mid = (lo + hi) // 2
+                    if e_x[order[mid]] < s[i]:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                ahead_at, behind_at = lo, lo - 1
+                if periodic and start < stop:
+                    ahead_at = start if ahead_at == stop else ahead_at
+                    behind_at = stop - 1 if behind_at < start else behind_at
+                gap_ahead, gap_behind = np.inf, np.inf
+                if ahead_at < stop:
+                    d = e_x[order[ahead_at]] - s[i]
+                    gap_ahead = (d + period if (periodic and d < 0) else d) - length
+                if behind_at >= start:
+                    d = s[i] - e_x[order[behind_at]]
+                    gap_behind = (d + period if (periodic and d < 0) else d) - length
+                need = lc_time_gap * v_new[i]
+                need = d_safe if d_safe > need else need
+                if gap_ahead >= need and gap_behind >= need:
+                    target[b, i] = ln[i] + step_dir
+                    elapsed[b, i] = 0.0
+                    lane_changes[b, i] += 1
+        # The new state, and what is recorded of it.
+        for i in range(n):
+            F[0, b, i], F[2, b, i] = x_new[i], v_new[i]
+            F[3, b, i] = (v_new[i] - vb[i]) / dt
+            F[9, b, i] = rw[i]
+            F[14, b, i] = a_causal[b, i]
+            cum_reward[b, i] = cum_reward[b, i] + rw[i]
+            F[15, b, i] = cum_reward[b, i]
+            F[16, b, i] = infl[i]
+            F[17, b, i] = p_imitation[b, i]
+            I[0, b, i], I[1, b, i] = ln[i], target[b, i]
+            I[3, b, i] = in_pairs[i] > 0
+            I[4, b, i] = target[b, i] != ln[i]
+            I[5, b, i] = lane_changes[b, i]
+            xb[i], vb[i] = x_new[i], v_new[i]
+            lane[b, i] = ln[i]
+            reward[b, i] = rw[i]
+            leader[b, i] = ldr[i]
+    return np.sort(new_keys[:n_keys])
+
+
+_step = _jit(_step_py)
+
+
+class Loop:
+    """The state of a batch as flat arrays, advanced by the compiled step."""
+
+    def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state):
+        self.config, self.seed, self.runs = config, seed, runs
+        self.cegt = policy.name == "cegt"
+        b, n = state.shape
+        self.params = _params(config, n)
+        self.periodic = int(config.road.periodic)
+        self.heads = np.array([kernels.stream_head(seed, p) for p in
+                               (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE)])
+        ev = config.evolution
+        self.offsets = np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step))
+        self.path = tuple(np.ascontiguousarray(c) for c in
+                          lanechange._unit_path(float(config.lane_change.duration)))
+        copy = np.array
+        self.x, self.v = copy(state.x, dtype=float), copy(state.v, dtype=float)
+        self.lane, self.target = copy(state.lane, dtype=np.int64), copy(state.target_lane,
+                                                                          dtype=np.int64)
+        self.desired = copy(state.desired_lane, dtype=np.int64)
+        self.elapsed = copy(state.lc_elapsed, dtype=float)
+        self.lane_changes = copy(state.lane_changes, dtype=np.int64)
+        self.reward, self.cum_reward = copy(state.reward, dtype=float), copy(state.cum_reward,
+                                                                              dtype=float)
+        self.leader = copy(state.leader, dtype=np.int64)
+        self.moments = np.zeros((7, b, n))
+        self.c_bar, self.c_low, self.c_high = (copy(a, dtype=float) for a in
+                                               (state.c_bar, state.c_low, state.c_high))
+        self.total_sum = copy(state.total_reward_sum, dtype=float)
+        self.keys = np.zeros(0, dtype=np.int64)
+        self.step_index = state.step
+        self._noise: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _draws(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """(causal noise, imitation noise) of `step`, made BLOCK steps at a time (as Draws.normal)."""
+        first = (step - 1) // BLOCK * BLOCK + 1
+        if first not in self._noise:
+            steps = np.arange(first, min(first + BLOCK, self.config.n_steps + 1))[:, None, None]
+            run = self.runs[None, :, None]
+            vehicle = np.arange(self.x.shape[1])[None, None, :]
+            causal_noise = normal(self.seed, run, steps, vehicle, Purpose.CAUSAL_NOISE) \
+                if self.cegt else None
+            self._noise = {first: (causal_noise,
+                                   normal(self.seed, run, steps, vehicle, Purpose.IMITATION_NOISE))}
+        causal_noise, imitation = self._noise[first]
+        return (None if causal_noise is None else causal_noise[step - first]), \
+            imitation[step - first]
+
+    def step(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Advance one step; (the recorded fields, the per-run rows) of the new state."""
+        c = self.config
+        t = self.step_index
+        causal_noise, imitation = self._draws(t + 1)
+        if self.cegt:
+            a_causal = causal.adjustment(c.causal.cm, causal_noise, self.c_bar)
+            p_imitation = causal.imitation_probability(a_causal, c.causal.alpha, c.causal.beta)
+        else:
+            a_causal = np.zeros(self.x.shape)
+            p_imitation = np.full(self.x.shape, c.evolution.p_imitation)
+        b, n = self.x.shape
+        floats = np.empty((len(FLOAT_FIELDS), b, n))
+        ints = np.empty((len(INT_FIELDS), b, n), dtype=np.int64)
+        rows = np.empty((len(ROW_FIELDS), b))
+        self.keys = _step(self.params, self.periodic, self.heads, self.runs, t, self.x, self.v,
+                          self.lane, self.target, self.desired, self.elapsed, self.lane_changes,
+                          self.reward, self.cum_reward, self.leader, self.moments, self.c_bar,
+                          self.c_low, self.c_high, self.total_sum, self.keys, a_causal,
+                          p_imitation, imitation, self.offsets, *self.path, floats, ints, rows)
+        self.step_index = t + 1
+        frame = dict(zip(FLOAT_FIELDS, floats))
+        frame.update(zip(INT_FIELDS, ints))
+        frame["kind"] = frame["kind"].astype(np.int8)
+        frame["in_collision"] = frame["in_collision"].astype(bool)
+        frame["changing_lane"] = frame["changing_lane"].astype(bool)
+        row = dict(zip(ROW_FIELDS, rows))
+        row["colliding_pairs"] = row["colliding_pairs"].astype(np.int64)
+        row["collision_events"] = row["collision_events"].astype(np.int64)
+        return frame, row
