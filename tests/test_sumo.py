@@ -95,6 +95,28 @@ def test_sumo_kinematics_match_the_engine(tmp_path, scenario):
         assert inside.trajectories["changing_lane"].any()  # the quintic path was exercised
 
 
+@needs_sumo
+def test_single_lane_edges_give_the_same_runs(tmp_path, monkeypatch):
+    """Without lane changers an engine policy drives on one single-lane edge per lane, so SUMO's
+    lane changer has nothing to examine; positions and SUMO's collision verdicts equal those on
+    one multi-lane edge per road."""
+    from cegt.sumo import bridge
+
+    config = resolve_config("highway", runs=2, seed=1, duration=3.0,
+                            overrides=["vehicles.n_vehicles=40", "vehicles.density=120"])
+    policy = PiecewiseSpeeds(config, hold=0.5)
+    split, split_columns, folder = _bridge_batch(config, policy, tmp_path / "split")
+    assert '<edge id="road1_2"' in (folder / "net.net.xml").read_text()
+    monkeypatch.setattr(bridge, "single_lane_edges", lambda *args: False)
+    whole, whole_columns, folder = _bridge_batch(config, policy, tmp_path / "whole")
+    assert '<edge id="road1_2"' not in (folder / "net.net.xml").read_text()
+    np.testing.assert_allclose(split.trajectories["x"], whole.trajectories["x"], rtol=0, atol=1e-9)
+    assert split_columns["sumo_collisions"].sum() > 0  # SUMO's judge had work on both roads
+    for key in ("sumo_collisions", "sumo_collision_events", "sumo_contact_steps"):
+        np.testing.assert_array_equal(split_columns[key], whole_columns[key])
+    assert split_columns["sumo_max_lateral_error"].max() < 1e-6
+
+
 # ---------------------------------------------------------------- (2) the judges agree
 
 
@@ -301,6 +323,24 @@ def test_cli_errors_are_one_line(tmp_path, capsys, argv, code, text):
     err = capsys.readouterr().err
     assert rc == code
     assert text in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+@needs_sumo
+def test_a_vehicle_leaving_sumo_is_one_message(tmp_path, monkeypatch):
+    """A vehicle that reaches the end of its road leaves SUMO; the next call naming it fails, and
+    the bridge says which vehicle left instead of showing libsumo's exception."""
+    from cegt.sumo import bridge
+
+    advance = bridge.Session._advance
+
+    def removing(self, state):
+        if state.step == 3:
+            self.ls.vehicle.remove(self.ids[1])
+        return advance(self, state)
+    monkeypatch.setattr(bridge.Session, "_advance", removing)
+    config = resolve_config("case1", runs=2, duration=1.0)
+    with pytest.raises(sumo.SumoError, match=r"1 vehicle\(s\) left SUMO's road \(e.g. r0.2\)"):
+        _bridge_batch(config, PiecewiseSpeeds(config), tmp_path)
 
 
 @needs_sumo

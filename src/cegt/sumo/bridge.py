@@ -3,12 +3,12 @@
 Each step of `cegt.simulate.step` (Algorithm 2) runs unchanged, except that eq. 1 is SUMO's move:
 the bridge's `advance` commands every vehicle's speed v(t) (speed mode 32: every check off, so a
 policy's collisions are not hidden), moves vehicles that are changing lanes along the quintic path
-of eq. 28 with `moveToXY`, calls `simulationStep`, and reads all positions back with one
-`getAllSubscriptionResults` call. SUMO's default Euler scheme moves x(t+1) = x(t) + v dt with the
-speed v set for the step, which is the engine's eq. 1 with v = v(t), so both schemes agree to
-rounding and SUMO's positions become the state. The engine then decides v(t+1), detects collisions
-and scores rewards on SUMO's positions, and SUMO's own collision detection and SSM device record
-their verdicts beside the engine's.
+of eq. 28 with `moveToXY`, calls `simulationStep`, and reads every position back (one `getPosition`
+per vehicle, cheaper than a subscription, see `Session`). SUMO's default Euler scheme moves
+x(t+1) = x(t) + v dt with the speed v set for the step, which is the engine's eq. 1 with v = v(t),
+so both schemes agree to rounding and SUMO's positions become the state. The engine then decides
+v(t+1), detects collisions and scores rewards on SUMO's positions, and SUMO's own collision
+detection and SSM device record their verdicts beside the engine's.
 
 `sumo-krauss` and `sumo-idm` let SUMO's car-following models drive the same inserted vehicles (and
 its lane-change model execute each lane changer's intended change): the bridge reads positions,
@@ -24,7 +24,9 @@ import json
 import math
 import shutil
 import time
+from collections import deque
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -44,10 +46,6 @@ LANE_CHANGE_MODE_OFF = 0  # no lane change of SUMO's own; lateral motion comes f
 ANGLE_EAST = 90.0  # navigational degrees: the roads run along +x
 KEEP_ROUTE_EXACT = 2  # moveToXY: place the front bumper exactly at (x, y), lateral offset kept
 
-# TraCI variable ids (traci.constants), so that no constant is read from libsumo at import time.
-VAR_POSITION = 0x42
-VAR_SPEED = 0x40
-VAR_LANE_INDEX = 0x52
 
 
 def policy_names() -> tuple[str, ...]:
@@ -93,11 +91,11 @@ class Timing:
     """Wall time (s) of the parts of the bridge, summed over batches."""
 
     total: float = 0.0  # the step loop (simulate_batch), what vehicle-steps/s refer to
-    setup: float = 0.0  # netconvert, SUMO start, insertion, subscriptions
+    setup: float = 0.0  # netconvert, engine warm-up (numba), SUMO start, insertion
     outputs: float = 0.0  # closing SUMO and reading its collision and SSM files
     command: float = 0.0  # setSpeed / moveToXY calls
     sumo_step: float = 0.0  # simulationStep
-    read: float = 0.0  # getAllSubscriptionResults, getCollisions, conversion to arrays
+    read: float = 0.0  # getPosition (and getSpeed, getLaneIndex), getCollisions, to arrays
     vehicle_steps: int = 0
 
     @property
@@ -216,17 +214,42 @@ def _captured_stderr(into: list[str]):
             into.append(tmp.read().decode(errors="replace"))
 
 
+class Calls:
+    """The libsumo functions the step loop calls, resolved once.
+
+    libsumo's public functions (`libsumo.vehicle.setSpeed`, ...) are Python wrappers around the
+    compiled `libsumo._libsumo.vehicle_*` functions; calling those directly saves a Python call per
+    vehicle and step (about 15 % of the bridge's share at 1,000 vehicles). The public ones are used
+    if a libsumo ever lacks them.
+    """
+
+    def __init__(self, ls):
+        raw = getattr(ls, "_libsumo", None)
+        names = ("setSpeed", "getPosition", "getSpeed", "getLaneIndex")
+        found = [getattr(raw, f"vehicle_{n}", None) for n in names]
+        if any(f is None for f in found):
+            found = [getattr(ls.vehicle, n) for n in names]
+        self.set_speed, self.get_position, self.get_speed, self.get_lane_index = found
+
+
 class Session:
-    """One running SUMO simulation of a batch of runs; `advance` is the engine's integrator hook."""
+    """One running SUMO simulation of a batch of runs; `advance` is the engine's integrator hook.
+
+    State is read with one getter call per vehicle and variable, not with subscriptions: SUMO
+    evaluates every subscription inside `simulationStep` and returns a dict of dicts, which at
+    1,000 vehicles costs about 1 ms per step, three times as much as 1,000 `getPosition` calls
+    (docs/sumo.md, Throughput).
+    """
 
     def __init__(self, ls, cmd: list[str], config: Config, mode: str, lay: Layout, state0: State,
                  ids: list[str], folder: Path, timing: Timing,
                  driver: SumoDriver | None = None):
         self.ls, self.cmd, self.config, self.mode, self.lay = ls, cmd, config, mode, lay
         self.ids, self.folder, self.timing, self.driver = ids, folder, timing, driver
+        self.calls = Calls(ls)
+        self.id_array = np.array(ids, dtype=object)
         self.shape = state0.shape
         b, n = self.shape
-        self.edges = [lay.edge(k) for k in range(b) for _ in range(n)]
         self.road_y = np.array([lay.y0(k) for k in range(b)])
         self.half = config.vehicles.length / 2
         self.x_front = (state0.x + self.half).reshape(-1)
@@ -236,7 +259,6 @@ class Session:
         self.events = np.zeros(b, np.int64)
         self.position_error = np.zeros(b)
         self.lateral_error = np.zeros(b)
-        self.vars = [VAR_POSITION] if driver is None else [VAR_POSITION, VAR_SPEED, VAR_LANE_INDEX]
         self.index = {vid: j for j, vid in enumerate(ids)}
         self.started = False
         self.state0 = state0
@@ -264,12 +286,11 @@ class Session:
             missing = sorted(set(self.ids) - set(ls.vehicle.getIDList()))[:3]
             raise SumoError(f"SUMO inserted {present} of {len(self.ids)} vehicles (missing e.g. "
                             f"{', '.join(missing)}); {_last_errors(self.folder / 'sumo.log')}")
-        for vid in self.ids:
-            if self.driver is None:
+        if self.driver is None:
+            for vid in self.ids:
                 ls.vehicle.setSpeedMode(vid, SPEED_MODE_OFF)
                 ls.vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_OFF)
-            ls.vehicle.subscribe(vid, self.vars)
-        if self.driver is not None:
+        else:
             # The scenario's lane changers ask SUMO's lane-change model for their target lane.
             s0 = self.state0
             rows, cols = np.nonzero(s0.desired_lane != s0.lane)
@@ -297,26 +318,25 @@ class Session:
     def _read(self):
         """(positions (BN, 2), speeds (BN,) or None, lanes (BN,) or None), and SUMO's collisions."""
         t0 = time.perf_counter()
-        res = self.ls.vehicle.getAllSubscriptionResults()
-        if len(res) != len(self.ids):
-            gone = sorted(set(self.ids) - set(res))[:3]
-            raise SumoError(f"{len(self.ids) - len(res)} vehicle(s) left SUMO's road (e.g. "
-                            f"{', '.join(gone)}); the road is too short for this run")
-        values = list(res.values()) if list(res) == self.ids else [res[v] for v in self.ids]
-        pos = np.array([d[VAR_POSITION] for d in values], dtype=float)
+        calls, ids, count = self.calls, self.ids, len(self.ids)
+        pos = np.fromiter(chain.from_iterable(map(calls.get_position, ids)), float,
+                          2 * count).reshape(count, 2)
         speed = lane = None
         if self.driver is not None:
-            speed = np.array([d[VAR_SPEED] for d in values], dtype=float)
-            lane = np.array([d[VAR_LANE_INDEX] for d in values], dtype=np.int64)
+            speed = np.fromiter(map(calls.get_speed, ids), float, count)
+            lane = np.fromiter(map(calls.get_lane_index, ids), np.int64, count)
         self._collisions()
         self.timing.read += time.perf_counter() - t0
         return pos, speed, lane
 
     def _collisions(self) -> None:
         """Pairs SUMO reports in contact at this step; an event when a pair enters contact."""
+        found = self.ls.simulation.getCollisions()
+        if not found and not self.contact:
+            return
         now = set()
         n = self.shape[1]
-        for c in self.ls.simulation.getCollisions():
+        for c in found:
             i, j = self.index.get(c.collider), self.index.get(c.victim)
             if i is None or j is None or i // n != j // n:
                 continue
@@ -327,35 +347,65 @@ class Session:
             self.events[row] += 1
         self.contact = now
 
-    def advance(self, state: State) -> State:
-        """Eq. 1 done by SUMO: the state with SUMO's x(t+1) (and its lanes when SUMO drives)."""
-        ls, cfg = self.ls, self.config
+    def _command(self, state: State) -> np.ndarray:
+        """Set v(t) for every vehicle whose speed changed; place lane changers on the path.
+
+        Returns y(t+1) of every vehicle relative to its road (the lane centre unless changing).
+        """
+        cfg = self.config
         dt = cfg.dynamics.dt
-        b, n = self.shape
-        t0 = time.perf_counter()
-        if self.driver is None:
+        w = cfg.road.lane_width
+        v = state.v.reshape(-1)
+        if state.changing.any():
             lane, target, elapsed = advance_lane_changes(state, dt, cfg.lane_change.duration)
             y_next, _, _ = lateral(cfg, lane, target, elapsed)
             y_now, _, _ = lateral(cfg, state.lane, state.target_lane, state.lc_elapsed)
-            v = state.v.reshape(-1)
             moving = (y_next != y_now).reshape(-1)
-            # A speed set through TraCI holds until changed: command only the speeds that changed
-            # (and those of vehicles placed by moveToXY this step).
-            changed = np.flatnonzero((v != self.commanded) | moving)
-            set_speed, ids, speeds = ls.vehicle.setSpeed, self.ids, v[changed].tolist()
-            for j, speed in zip(changed.tolist(), speeds, strict=True):
-                set_speed(ids[j], speed)
+        else:  # nobody is changing lanes: every vehicle stays on its lane's centre
+            y_next, moving = state.lane * w, None
+        # A speed set through TraCI holds until changed: command only the speeds that changed
+        # (and those of vehicles placed by moveToXY this step).
+        changed = v != self.commanded
+        if moving is not None:
+            changed |= moving
+        changed = np.flatnonzero(changed)
+        if changed.size:
+            deque(map(self.calls.set_speed, self.id_array[changed].tolist(),
+                      v[changed].tolist()), maxlen=0)
             self.commanded[changed] = v[changed]
-            movers = np.flatnonzero(moving)
-            if movers.size:
-                # The front bumper where SUMO's own Euler step would put it, at the path's y.
-                xf = self.x_front + v * dt
-                ya = (y_next + self.road_y[:, None]).reshape(-1)
-                for j in movers.tolist():
-                    ls.vehicle.moveToXY(self.ids[j], self.edges[j], -1, float(xf[j]), float(ya[j]),
-                                        ANGLE_EAST, KEEP_ROUTE_EXACT)
+        if moving is not None and moving.any():
+            # The front bumper where SUMO's own Euler step would put it, at the path's y.
+            xf = self.x_front + v * dt
+            ya = (y_next + self.road_y[:, None]).reshape(-1)
+            lay, n, move = self.lay, self.shape[1], self.ls.vehicle.moveToXY
+            if lay.lane_edges:
+                raise SumoError("a vehicle started a lane change on a road built without lane "
+                                "changes (single-lane edges); this is a bug of the bridge")
+            for j in np.flatnonzero(moving).tolist():
+                move(self.ids[j], lay.edge(j // n), -1, float(xf[j]), float(ya[j]), ANGLE_EAST,
+                     KEEP_ROUTE_EXACT)
+        return y_next
+
+    def advance(self, state: State) -> State:
+        """Eq. 1 done by SUMO: the state with SUMO's x(t+1) (and its lanes when SUMO drives)."""
+        try:
+            return self._advance(state)
+        except self.ls.TraCIException:
+            gone = sorted(set(self.ids) - set(self.ls.vehicle.getIDList()))
+            if not gone:
+                raise
+            # A vehicle reached the end of its road: SUMO removed it, and every call naming it fails.
+            raise SumoError(f"{len(gone)} vehicle(s) left SUMO's road (e.g. {', '.join(gone[:3])}"
+                            "); the road is too short for this run") from None
+
+    def _advance(self, state: State) -> State:
+        cfg = self.config
+        dt = cfg.dynamics.dt
+        b, n = self.shape
+        t0 = time.perf_counter()
+        y_next = self._command(state) if self.driver is None else None
         t1 = time.perf_counter()
-        ls.simulationStep()
+        self.ls.simulationStep()
         t2 = time.perf_counter()
         self.timing.command += t1 - t0
         self.timing.sumo_step += t2 - t1
@@ -423,6 +473,28 @@ def _check(config: Config) -> None:
                           "whole number of milliseconds (its time resolution)")
 
 
+def single_lane_edges(sumo_drives: bool, state0: State) -> bool:
+    """Whether the batch's roads are built as one single-lane edge per lane (`network.Layout`).
+
+    Single-lane edges spare SUMO's lane changer its work (about half of SUMO's step at 1,000
+    vehicles) when nobody changes lanes: engine policies whose vehicles all keep their lane (a
+    vehicle only ever changes towards its desired lane). A change between two edges would be off
+    the vehicle's route, which SUMO handles differently from a change within one edge (it checks
+    collisions before moving the vehicle), so batches with lane changers keep one edge per road.
+    """
+    return not sumo_drives and bool((state0.desired_lane == state0.lane).all())
+
+
+def warm_up(config: Config, policy: Policy | SumoDriver, seed: int, runs: np.ndarray) -> None:
+    """One engine-only step of the first run, so that numba compiles (or loads from its cache) the
+    engine's kernels during setup and not inside the timed step loop; the result is discarded."""
+    one = validate(dataclasses.replace(
+        config, dynamics=dataclasses.replace(config.dynamics, duration=config.dynamics.dt)))
+    if isinstance(policy, SumoDriver):
+        policy = SumoDriver(policy.name, initial_state(config, seed, runs[:1]).v)
+    simulate_batch(one, policy, seed, runs[:1])
+
+
 def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, runs: np.ndarray,
               folder: Path, options: Options, timing: Timing,
               on_step: Callable[[], None] | None = None):
@@ -435,7 +507,7 @@ def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, r
     seed = config.run.seed
     state0 = initial_state(config, seed, runs)
     b, n = state0.shape
-    lay = layout(config, state0.x)
+    lay = layout(config, state0.x, lane_edges=single_lane_edges(policy is None, state0))
     ids = vehicle_ids(b, n)
     net = build_network(config, lay, folder, home)
     routes = write_routes(config, lay, ids, state0.x, state0.v, state0.lane, name, folder)
@@ -443,6 +515,7 @@ def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, r
     engine_config = driven_config(config) if policy is None else config
     cmd = sumo_command(home, net, routes, folder, config, options, sumo_seed(seed, runs))
     session = Session(ls, cmd, config, name, lay, state0, ids, folder, timing, driver)
+    warm_up(engine_config, driver if policy is None else policy, seed, runs)
     try:
         session.start()
         start = time.perf_counter()

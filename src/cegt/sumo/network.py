@@ -1,12 +1,18 @@
 """The scenario as SUMO input: a straight road per run (plain XML through netconvert) and routes.
 
-Every run of a batch gets its own straight one-way road (edge `road<k>`, `road.n_lanes` lanes of
-`road.lane_width`), the roads stacked `PITCH` metres apart so that runs never interact. Network
-coordinates equal the engine's: x along the road (netconvert's normalisation is switched off) and
-the centre of lane 0 of road k at y = k * PITCH, so an engine lateral position y maps to
-k * PITCH + y. A road starts behind the rearmost initial vehicle and is long enough for a vehicle
-at `dynamics.v_max` to stay on it for the whole run; its extent depends on its own run only, so a
-run's SUMO positions (and rounding) do not depend on which runs share the simulation.
+Every run of a batch gets its own straight one-way road, the roads stacked `PITCH` metres apart so
+that runs never interact. Network coordinates equal the engine's: x along the road (netconvert's
+normalisation is switched off) and the centre of lane j of road k at y = k * PITCH + j * lane_width,
+so an engine lateral position y maps to k * PITCH + y. A road starts behind the rearmost initial
+vehicle and is long enough for a vehicle at `dynamics.v_max` to stay on it for the whole run; its
+extent depends on its own run only, so a run's SUMO positions (and rounding) do not depend on which
+runs share the simulation.
+
+A road is one edge `road<k>` with `road.n_lanes` lanes when SUMO's own drivers change lanes, and
+one single-lane edge `road<k>_<j>` per lane when the engine's policies drive (`lane_edges`). The
+lanes lie at the same coordinates either way; with the engine driving, SUMO makes no lane change of
+its own (the bridge moves lane changers with moveToXY), and on single-lane edges SUMO's lane
+changer has nothing to examine, which halves the cost of a SUMO step (docs/sumo.md, Throughput).
 
 Vehicles are inserted exactly at the engine's initial state (SPEC.md 1, `cegt.state.initial_state`):
 `depart="0"`, explicit `departPos` (SUMO's position is the front bumper: x + length / 2),
@@ -45,20 +51,26 @@ class Layout:
     x_start: tuple[float, ...]  # per road
     x_end: tuple[float, ...]
     pitch: float
+    lane_edges: bool = False  # one single-lane edge per lane (engine policies), else one edge
 
     @property
     def n_roads(self) -> int:
         return len(self.x_start)
 
-    def edge(self, k: int) -> str:
-        return f"road{k}"
+    def edge(self, k: int, lane: int = 0) -> str:
+        """The edge holding lane `lane` of road k."""
+        return f"road{k}_{lane}" if self.lane_edges else f"road{k}"
+
+    def lane_index(self, lane: int) -> int:
+        """SUMO's index of lane `lane` within its edge."""
+        return 0 if self.lane_edges else lane
 
     def y0(self, k: int) -> float:
         """y of the centre of lane 0 of road k."""
         return k * self.pitch
 
 
-def layout(config: Config, x0: np.ndarray) -> Layout:
+def layout(config: Config, x0: np.ndarray, lane_edges: bool = False) -> Layout:
     """The roads for initial centres x0 (runs, vehicles), long enough for the whole run."""
     veh, dyn, road = config.vehicles, config.dynamics, config.road
     reach = dyn.v_max * dyn.duration
@@ -66,7 +78,7 @@ def layout(config: Config, x0: np.ndarray) -> Layout:
     x_end = tuple(float(math.ceil(v + veh.length + reach + FRONT_MARGIN)) for v in x0.max(axis=1))
     pitch = math.ceil(road.n_lanes * road.lane_width + PITCH_MARGIN)
     return Layout(n_lanes=road.n_lanes, lane_width=road.lane_width, x_start=x_start, x_end=x_end,
-                  pitch=float(pitch))
+                  pitch=float(pitch), lane_edges=lane_edges)
 
 
 def vehicle_ids(n_runs: int, n_vehicles: int) -> list[str]:
@@ -82,16 +94,19 @@ def _num(value: float) -> str:
 
 def write_plain(lay: Layout, folder: Path, speed: float) -> tuple[Path, Path]:
     """nodes.nod.xml and edges.edg.xml of the straight roads (SUMO plain XML), lane speed in m/s."""
-    half = (lay.n_lanes - 1) / 2 * lay.lane_width  # spreadType center: lanes around the edge line
     nodes = ["<nodes>"]
     edges = ["<edges>"]
+    # spreadType center: an edge's lanes lie around its line, lane 0 lowest (the right-hand side).
+    groups = [(j, 1) for j in range(lay.n_lanes)] if lay.lane_edges else [(0, lay.n_lanes)]
     for k in range(lay.n_roads):
-        y = lay.y0(k) + half
-        for node, x in ((f"a{k}", lay.x_start[k]), (f"b{k}", lay.x_end[k])):
-            nodes.append(f'    <node id="{node}" x="{_num(x)}" y="{_num(y)}"/>')
-        edges.append(f'    <edge id="{lay.edge(k)}" from="a{k}" to="b{k}" numLanes="{lay.n_lanes}" '
-                     f'width={quoteattr(_num(lay.lane_width))} speed={quoteattr(_num(speed))} '
-                     f'spreadType="center"/>')
+        for first, count in groups:
+            y = lay.y0(k) + (first + (count - 1) / 2) * lay.lane_width
+            a, b = f"a{k}_{first}", f"b{k}_{first}"
+            for node, x in ((a, lay.x_start[k]), (b, lay.x_end[k])):
+                nodes.append(f'    <node id="{node}" x="{_num(x)}" y="{_num(y)}"/>')
+            edges.append(f'    <edge id="{lay.edge(k, first)}" from="{a}" to="{b}" numLanes="{count}" '
+                         f'width={quoteattr(_num(lay.lane_width))} speed={quoteattr(_num(speed))} '
+                         f'spreadType="center"/>')
     nodes.append("</nodes>")
     edges.append("</edges>")
     node_file, edge_file = folder / "nodes.nod.xml", folder / "edges.edg.xml"
@@ -161,16 +176,19 @@ def write_routes(config: Config, lay: Layout, ids: list[str], x0: np.ndarray, v0
     attrs = " ".join(f"{k}={quoteattr(v)}" for k, v in typ.items())
     lines = ["<routes>", f"    <vType {attrs}/>"]
     for k in range(lay.n_roads):
-        lines.append(f'    <route id="route{k}" edges="{lay.edge(k)}"/>')
+        for j in range(lay.n_lanes if lay.lane_edges else 1):
+            lines.append(f'    <route id="route{k}_{j}" edges="{lay.edge(k, j)}"/>')
     half = config.vehicles.length / 2
     b, n = x0.shape
     for k in range(b):
         for i in range(n):
             pos = x0[k, i] + half - lay.x_start[k]
+            lane = int(lane0[k, i])
+            route = f"route{k}_{lane if lay.lane_edges else 0}"
             lines.append(
-                f'    <vehicle id="{ids[k * n + i]}" type="{typ["id"]}" route="route{k}" '
+                f'    <vehicle id="{ids[k * n + i]}" type="{typ["id"]}" route="{route}" '
                 f'depart="0" departPos="{_num(pos)}" departSpeed="{_num(v0[k, i])}" '
-                f'departLane="{int(lane0[k, i])}" insertionChecks="none"/>')
+                f'departLane="{lay.lane_index(lane)}" insertionChecks="none"/>')
     lines.append("</routes>")
     path = folder / "routes.rou.xml"
     write_text(path, "\n".join(lines) + "\n")
