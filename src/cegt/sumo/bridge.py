@@ -487,12 +487,18 @@ def single_lane_edges(sumo_drives: bool, state0: State) -> bool:
 
 def warm_up(config: Config, policy: Policy | SumoDriver, seed: int, runs: np.ndarray) -> None:
     """One engine-only step of the first run, so that numba compiles (or loads from its cache) the
-    engine's kernels during setup and not inside the timed step loop; the result is discarded."""
+    engine's kernels during setup and not inside the timed step loop; the result is discarded.
+
+    It goes through the same path as the bridge's steps (an external integrator, here eq. 1 itself),
+    not the compiled whole-step loop the engine takes when it integrates alone.
+    """
     one = validate(dataclasses.replace(
         config, dynamics=dataclasses.replace(config.dynamics, duration=config.dynamics.dt)))
     if isinstance(policy, SumoDriver):
         policy = SumoDriver(policy.name, initial_state(config, seed, runs[:1]).v)
-    simulate_batch(one, policy, seed, runs[:1])
+    dt = config.dynamics.dt
+    simulate_batch(one, policy, seed, runs[:1],
+                   advance=lambda s: dataclasses.replace(s, x=s.x + s.v * dt))
 
 
 def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, runs: np.ndarray,
