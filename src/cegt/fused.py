@@ -19,16 +19,10 @@ import numpy as np
 
 from . import causal, kernels, lanechange
 from .config import Config
-from .kernels import (_best_trial, _jit, _neighbours_run, _pairwise_sum, _sort_stable,
-                      _uniform_at, _vicinity_run)
+from .kernels import _best_trial, _jit, _run_stream, _uniform_of
 from .policies.base import DecisionKind, trial_offsets
-from .random import Purpose, normal
+from .random import Purpose, normal_grid
 
-FLOAT_FIELDS = ("x", "y", "v", "a", "vy", "ay", "gap", "ttc", "ttc_signed", "reward",
-                "reward_safety", "reward_efficiency", "reward_cooperation", "reward_collision",
-                "a_causal", "cum_reward", "causal_influence", "p_imitation")
-INT_FIELDS = ("lane", "target_lane", "kind", "in_collision", "changing_lane", "lane_changes",
-              "events")
 ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps whose normal draws are made in one vectorised call
 IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
@@ -55,6 +49,14 @@ def _params(config: Config, n: int) -> np.ndarray:
         ev.vicinity, r.safety_horizon, r.safety_base, r.efficiency_base, r.collision_penalty,
         col.d_safe, col.lateral_threshold, col.slowdown, c.w_c, c.cm, lc.probability,
         lc.time_gap, period, lc.duration - 1e-9], dtype=np.float64)
+
+
+# The per-run helpers of the kernels, inlined into the step (no call, no reference counting).
+_order_by_x = _jit(kernels._order_by_x_py, inline="always")
+_entries = _jit(kernels._entries_py, inline="always")
+_link = _jit(kernels._link_py, inline="always")
+_vicinity = _jit(kernels._vicinity_py, inline="always")
+_pairwise_sum = kernels._pairwise_sum
 
 
 def _wrap_py(x, period):
@@ -108,13 +110,13 @@ def _segment(e_lane, order, count, lane):
 _segment = _jit(_segment)
 
 
-def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapsed, lane_changes,
+def _step_py(P, periodic, n_lanes, heads, runs, step, x, v, lane, target, desired, elapsed, lane_changes,
              reward, cum_reward, leader, mom, c_bar, c_low, c_high, total_sum, keys, a_causal,
-             p_imitation, noise, offsets, pos_c, vel_c, acc_c, F, I, R):
+             p_imitation, noise, offsets, pos_c, vel_c, acc_c, out_f, out_i, out_r):
     """One step of every run, in place on the state arrays; returns this step's contact keys.
 
-    Follows simulate.step line for line (see its numbered comments); F, I and R receive the
-    recorded float fields, int fields (FLOAT_FIELDS, INT_FIELDS) and per-run rows (ROW_FIELDS).
+    Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
+    recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS) and per-run rows (ROW_FIELDS).
     """
     (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
      sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
@@ -138,7 +140,8 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
     e_x = np.empty(2 * n)
     order = np.empty(2 * n, dtype=np.int64)
     by_s = np.empty(n, dtype=np.int64)
-    zeros = np.zeros(n, dtype=np.int64)
+    starts = np.empty(n_lanes + 1, dtype=np.int64)
+    u_strategy = np.empty(n)
     best_j = np.empty(n, dtype=np.int64)
     coop = np.empty(n)
     v_new = np.empty(n)
@@ -151,9 +154,10 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
     pair_l = np.empty(4 * n + 4, dtype=np.int64)
     new_keys = np.empty(64, dtype=np.int64)
     n_keys = 0
-    h_coop, h_strategy, h_lane = heads[0], heads[1], heads[2]
     for b in range(b_runs):
-        run = runs[b]
+        s_coop = _run_stream(heads[0], runs[b], step + 1)
+        s_strategy = _run_stream(heads[1], runs[b], step + 1)
+        s_lane = _run_stream(heads[2], runs[b], step + 1)
         xb, vb = x[b], v[b]
         # 1. Kinematics (eq. 1), the pass-through net, lane changes and lateral motion (eq. 28).
         has_leader = False
@@ -189,27 +193,29 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
             elapsed[b, i] = np.nan if (done or not changing) else el
             s[i] = _wrap(x_new[i], period) if periodic else x_new[i]
         # 2. Neighbours (one sort) and the decision (Algorithm 1).
-        count = _neighbours_run(s, ln, target[b], length, periodic, 0.0 if not periodic else period,
-                                ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order)
+        _order_by_x(s, by_s)  # one stable sort by road position serves the whole step
+        count = _entries(by_s, s, ln, target[b], starts, e_veh, e_lane, e_x, order)
+        _link(order, count, e_veh, e_lane, e_x, ln, length, periodic, period, ldr, flw, gap,
+              gap_b)
         any_imitating = False
         for i in range(n):
-            u = _uniform_at(h_coop, run, step + 1, i, 0)
+            u = _uniform_of(s_coop, i, 0)
             coop[i] = coop_scale * (neg_lam * (c_low[b] + (c_high[b] - c_low[b]) * u))
-            any_imitating = any_imitating or (
-                _uniform_at(h_strategy, run, step + 1, i, 0) < p_imitation[b, i])
+            u_strategy[i] = _uniform_of(s_strategy, i, 0)
+            any_imitating = any_imitating or u_strategy[i] < p_imitation[b, i]
         if any_imitating:
-            _vicinity_run(s, reward[b], vicinity, period, best_j, by_s, zeros)
+            _vicinity(s, by_s, reward[b], vicinity, period, best_j)
         v_sum = _pairwise_sum(vb, 0, n)
         for i in range(n):
-            if _uniform_at(h_strategy, run, step + 1, i, 0) < p_imitation[b, i]:
+            if u_strategy[i] < p_imitation[b, i]:
                 tv = vb[best_j[i]] + sigma * noise[b, i]
-                I[2, b, i] = IMITATION
+                out_i[2, b, i] = IMITATION
             else:
                 vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
                 tv = _best_trial(vb[i], gap[i], vl, v_sum - vb[i], coop[i] + a_causal[b, i],
                                  offsets, nf, horizon, safety_base, efficiency_base, penalty,
                                  d_safe, length, v_min, v_max, score)
-                I[2, b, i] = MUTATION
+                out_i[2, b, i] = MUTATION
             # 3. Speeds (eq. 2).
             acc = _clip((tv - vb[i]) / dt, a_min, a_max)
             v_new[i] = _clip(vb[i] + acc * dt, v_min, v_max)
@@ -220,20 +226,19 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
             tau = tau if tau < duration else duration
             active = not np.isnan(elapsed[b, i])
             move = (target[b, i] - ln[i]) * width
-            F[1, b, i] = ln[i] * width + (_horner(pos_c, tau) * move if active else 0.0)
-            F[4, b, i] = _horner(vel_c, tau) * move if active else 0.0
-            F[5, b, i] = _horner(acc_c, tau) * move if active else 0.0
-        _sort_stable(zeros, s, n, by_s)
+            out_f[1, b, i] = ln[i] * width + (_horner(pos_c, tau) * move if active else 0.0)
+            out_f[4, b, i] = _horner(vel_c, tau) * move if active else 0.0
+            out_f[5, b, i] = _horner(acc_c, tau) * move if active else 0.0
         n_pairs = 0
         for k in range(1, n):
             close_any = False
             for p in range(n if periodic else n - k):
-                q = (p + k) % n
+                q = p + k - n if p + k >= n else p + k
                 i, j = by_s[p], by_s[q]
                 dx = s[j] - s[i] + (period if p + k >= n else 0.0) if periodic else s[j] - s[i]
                 if dx < d_safe:
                     close_any = True
-                    if abs(F[1, b, j] - F[1, b, i]) < lateral_threshold:
+                    if abs(out_f[1, b, j] - out_f[1, b, i]) < lateral_threshold:
                         if n_pairs == pair_f.size:
                             pair_f = np.concatenate((pair_f, np.empty_like(pair_f)))
                             pair_l = np.concatenate((pair_l, np.empty_like(pair_l)))
@@ -245,7 +250,7 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
         for i in range(n):
             slowed[i] = v_new[i]
             in_pairs[i] = 0
-            I[6, b, i] = 0
+            out_i[6, b, i] = 0
         fresh = 0
         for m in range(n_pairs):
             f, lead = pair_f[m], pair_l[m]
@@ -260,8 +265,8 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
             at = np.searchsorted(keys, key)
             if not (at < keys.size and keys[at] == key):
                 fresh += 1
-                I[6, b, f] += 1
-                I[6, b, lead] += 1
+                out_i[6, b, f] += 1
+                out_i[6, b, lead] += 1
             if n_keys == new_keys.size:
                 new_keys = np.concatenate((new_keys, np.empty_like(new_keys)))
             new_keys[n_keys] = key
@@ -282,21 +287,21 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
             r = r + a_causal[b, i]
             r = r + collision
             rw[i] = r
-            F[10, b, i], F[11, b, i] = safety, efficiency
-            F[12, b, i], F[13, b, i] = coop[i], collision
+            out_f[10, b, i], out_f[11, b, i] = safety, efficiency
+            out_f[12, b, i], out_f[13, b, i] = coop[i], collision
             # TTC (eq. 30) of the recorded step, at the speeds applied.
             g = gap[i] if np.isfinite(gap[i]) else np.nan
             closing = v_new[i] - vl
             value = g / closing if closing > 0 else np.inf
             if np.isfinite(g) and g <= 0:
                 value = 0.0
-            F[7, b, i] = np.inf if np.isnan(g) else value
+            out_f[7, b, i] = np.inf if np.isnan(g) else value
             g = gap[i]
             value = g / closing if closing != 0 else np.inf
             if np.isfinite(g) and g <= 0:
                 value = 0.0
-            F[8, b, i] = value if (np.isfinite(g) or g <= 0) else np.nan
-            F[6, b, i] = g if np.isfinite(g) else np.nan
+            out_f[8, b, i] = value if (np.isfinite(g) or g <= 0) else np.nan
+            out_f[6, b, i] = g if np.isfinite(g) else np.nan
             # Welford's update of the (position, reward) co-moments (causal.update).
             if step == 0:
                 mom[5, b, i], mom[6, b, i] = x_new[i], r
@@ -328,12 +333,12 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
             c_high[b] = c_high[b] if c_high[b] > colliding else colliding
         total_sum[b] = total_sum[b] + total
         c_bar[b] = c_bar_b
-        R[0, b], R[1, b], R[2, b], R[3, b] = c_bar_b, e_causal, n_pairs, fresh
+        out_r[0, b], out_r[1, b], out_r[2, b], out_r[3, b] = c_bar_b, e_causal, n_pairs, fresh
         # 6. Lane-change starts (SPEC.md 6): both new gaps >= max(d_safe, time_gap * v).
         for i in range(n):
             tg = target[b, i]
             if desired[b, i] != ln[i] and tg == ln[i] and (
-                    _uniform_at(h_lane, run, step + 1, i, 0) < lc_probability):
+                    _uniform_of(s_lane, i, 0) < lc_probability):
                 step_dir = 1 if desired[b, i] > ln[i] else -1
                 start, stop = _segment(e_lane, order, count, ln[i] + step_dir)
                 lo, hi = start, stop  # first entry of the lane at or ahead of s[i]
@@ -362,18 +367,18 @@ def _step_py(P, periodic, heads, runs, step, x, v, lane, target, desired, elapse
                     lane_changes[b, i] += 1
         # The new state, and what is recorded of it.
         for i in range(n):
-            F[0, b, i], F[2, b, i] = x_new[i], v_new[i]
-            F[3, b, i] = (v_new[i] - vb[i]) / dt
-            F[9, b, i] = rw[i]
-            F[14, b, i] = a_causal[b, i]
+            out_f[0, b, i], out_f[2, b, i] = x_new[i], v_new[i]
+            out_f[3, b, i] = (v_new[i] - vb[i]) / dt
+            out_f[9, b, i] = rw[i]
+            out_f[14, b, i] = a_causal[b, i]
             cum_reward[b, i] = cum_reward[b, i] + rw[i]
-            F[15, b, i] = cum_reward[b, i]
-            F[16, b, i] = infl[i]
-            F[17, b, i] = p_imitation[b, i]
-            I[0, b, i], I[1, b, i] = ln[i], target[b, i]
-            I[3, b, i] = in_pairs[i] > 0
-            I[4, b, i] = target[b, i] != ln[i]
-            I[5, b, i] = lane_changes[b, i]
+            out_f[15, b, i] = cum_reward[b, i]
+            out_f[16, b, i] = infl[i]
+            out_f[17, b, i] = p_imitation[b, i]
+            out_i[0, b, i], out_i[1, b, i] = ln[i], target[b, i]
+            out_i[3, b, i] = in_pairs[i] > 0
+            out_i[4, b, i] = target[b, i] != ln[i]
+            out_i[5, b, i] = lane_changes[b, i]
             xb[i], vb[i] = x_new[i], v_new[i]
             lane[b, i] = ln[i]
             reward[b, i] = rw[i]
@@ -393,6 +398,7 @@ class Loop:
         b, n = state.shape
         self.params = _params(config, n)
         self.periodic = int(config.road.periodic)
+        self.n_lanes = int(config.road.n_lanes)
         self.heads = np.array([kernels.stream_head(seed, p) for p in
                                (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE)])
         ev = config.evolution
@@ -417,23 +423,23 @@ class Loop:
         self.step_index = state.step
         self._noise: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _draws(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+    def _draws(self, step: int) -> tuple[np.ndarray | None, np.ndarray]:
         """(causal noise, imitation noise) of `step`, made BLOCK steps at a time (as Draws.normal)."""
         first = (step - 1) // BLOCK * BLOCK + 1
         if first not in self._noise:
-            steps = np.arange(first, min(first + BLOCK, self.config.n_steps + 1))[:, None, None]
-            run = self.runs[None, :, None]
-            vehicle = np.arange(self.x.shape[1])[None, None, :]
-            causal_noise = normal(self.seed, run, steps, vehicle, Purpose.CAUSAL_NOISE) \
+            steps = np.arange(first, min(first + BLOCK, self.config.n_steps + 1))
+            n = self.x.shape[1]
+            causal_noise = normal_grid(self.seed, self.runs, steps, n, Purpose.CAUSAL_NOISE) \
                 if self.cegt else None
-            self._noise = {first: (causal_noise,
-                                   normal(self.seed, run, steps, vehicle, Purpose.IMITATION_NOISE))}
+            self._noise = {first: (causal_noise, normal_grid(self.seed, self.runs, steps, n,
+                                                             Purpose.IMITATION_NOISE))}
         causal_noise, imitation = self._noise[first]
         return (None if causal_noise is None else causal_noise[step - first]), \
             imitation[step - first]
 
-    def step(self) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Advance one step; (the recorded fields, the per-run rows) of the new state."""
+    def step(self, floats: np.ndarray, ints: np.ndarray) -> dict[str, np.ndarray]:
+        """Advance one step, writing its fields (simulate.FLOAT_FIELDS, INT_FIELDS) into
+        `floats` and `ints` (fields, runs, vehicles); returns its per-run row."""
         c = self.config
         t = self.step_index
         causal_noise, imitation = self._draws(t + 1)
@@ -443,22 +449,15 @@ class Loop:
         else:
             a_causal = np.zeros(self.x.shape)
             p_imitation = np.full(self.x.shape, c.evolution.p_imitation)
-        b, n = self.x.shape
-        floats = np.empty((len(FLOAT_FIELDS), b, n))
-        ints = np.empty((len(INT_FIELDS), b, n), dtype=np.int64)
-        rows = np.empty((len(ROW_FIELDS), b))
-        self.keys = _step(self.params, self.periodic, self.heads, self.runs, t, self.x, self.v,
-                          self.lane, self.target, self.desired, self.elapsed, self.lane_changes,
-                          self.reward, self.cum_reward, self.leader, self.moments, self.c_bar,
-                          self.c_low, self.c_high, self.total_sum, self.keys, a_causal,
-                          p_imitation, imitation, self.offsets, *self.path, floats, ints, rows)
+        rows = np.empty((len(ROW_FIELDS), self.x.shape[0]))
+        self.keys = _step(self.params, self.periodic, self.n_lanes, self.heads, self.runs, t,
+                          self.x, self.v, self.lane, self.target, self.desired, self.elapsed,
+                          self.lane_changes, self.reward, self.cum_reward, self.leader,
+                          self.moments, self.c_bar, self.c_low, self.c_high, self.total_sum,
+                          self.keys, a_causal, p_imitation, imitation, self.offsets, *self.path,
+                          floats, ints, rows)
         self.step_index = t + 1
-        frame = dict(zip(FLOAT_FIELDS, floats))
-        frame.update(zip(INT_FIELDS, ints))
-        frame["kind"] = frame["kind"].astype(np.int8)
-        frame["in_collision"] = frame["in_collision"].astype(bool)
-        frame["changing_lane"] = frame["changing_lane"].astype(bool)
-        row = dict(zip(ROW_FIELDS, rows))
+        row = dict(zip(ROW_FIELDS, rows, strict=True))
         row["colliding_pairs"] = row["colliding_pairs"].astype(np.int64)
         row["collision_events"] = row["collision_events"].astype(np.int64)
-        return frame, row
+        return row

@@ -25,8 +25,13 @@ def enabled() -> bool:
 
 
 def _jit(function, **options):
-    """`function` compiled (cached on disk) when numba is there, else itself (never called then)."""
-    return numba.njit(cache=True, nogil=True, **options)(function) if numba is not None else function
+    """`function` compiled (cached on disk) when numba is there, else itself (never called then).
+
+    numpy's error model: a float division by zero gives inf or NaN as in numpy, not an exception
+    (and no test on every division)."""
+    if numba is None:
+        return function
+    return numba.njit(cache=True, nogil=True, error_model="numpy", **options)(function)
 
 
 def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
@@ -70,8 +75,7 @@ def _mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_bas
     return out
 
 
-if numba is not None:
-    _mutate_best_compiled = numba.njit(cache=True, nogil=True)(_mutate_best)
+_mutate_best_compiled = _jit(_mutate_best)
 
 
 def mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base,
@@ -86,57 +90,67 @@ def mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base
         float(v_min), float(v_max))
 
 
-def _sort_stable_py(lane, x, count, order):
-    """order[:count] = entries 0..count-1 sorted by (lane, x), ties in index order: numpy's
-    lexsort((index, x, lane)). Insertion sort for the few entries of a small fleet (no
-    allocation), two stable merge sorts otherwise. Pass lane = None-like zeros to sort by x only."""
-    if count <= 32:
-        for p in range(count):
-            e = p
-            q = p
-            while q > 0:
-                f = order[q - 1]
-                if lane[f] > lane[e] or (lane[f] == lane[e] and x[f] > x[e]):
-                    order[q] = f
-                    q -= 1
-                else:
-                    break
-            order[q] = e
-        return
-    by_x = np.argsort(x[:count], kind="mergesort")
-    order[:count] = by_x[np.argsort(lane[:count][by_x], kind="mergesort")]
-
-
-_sort_stable = _jit(_sort_stable_py)
-
-
-def _neighbours_run_py(x, lane, target, length, periodic, period, leader, follower, gap,
-                       gap_behind, e_veh, e_lane, e_x, order):
-    """One run of road.neighbours as a loop (same order of ties); returns the entry count.
-
-    Entries (vehicle, occupied lane) are ordered by vehicle, stably sorted by (lane, x), which is
-    numpy's lexsort((vehicle, x, lane)); a changing vehicle keeps the nearer neighbour of its two
-    lanes, its origin lane winning a tie. On a ring (`periodic`; x already wrapped into
-    [0, period)) each lane's last entry follows its first, across the seam. The sorted entries
-    stay in e_* and order for the caller (lane-change gap queries).
-    """
+def _order_by_x_py(x, order):
+    """order = the indices of x sorted stably (ties in index order), as np.argsort(kind="stable").
+    Insertion sort for a small fleet (no allocation), a merge sort otherwise."""
     n = x.size
+    if n > 32:
+        order[:] = np.argsort(x, kind="mergesort")
+        return
+    for p in range(n):
+        q = p
+        while q > 0 and x[order[q - 1]] > x[p]:
+            order[q] = order[q - 1]
+            q -= 1
+        order[q] = p
+
+
+_order_by_x = _jit(_order_by_x_py)
+
+
+def _entries_py(by_x, x, lane, target, starts, e_veh, e_lane, e_x, order):
+    """The occupied (vehicle, lane) entries of a run sorted by (lane, x), ties by vehicle and a
+    vehicle's own lane first (numpy's lexsort of the interleaved entries); returns their count.
+
+    A vehicle's entries are its lane's and, while it changes lanes, its target lane's. They are
+    made in x order (`by_x`, stable) and then counting-sorted by lane, stably: O(N). `starts`
+    is scratch space of at least (highest lane + 2) slots; the entries stay in e_* and the
+    sorted order in `order` for the caller.
+    """
+    count = 0
+    starts[:] = 0
+    for p in range(x.size):
+        i = by_x[p]
+        e_veh[count], e_lane[count], e_x[count] = i, lane[i], x[i]
+        starts[lane[i] + 1] += 1
+        count += 1
+        if target[i] != lane[i]:
+            e_veh[count], e_lane[count], e_x[count] = i, target[i], x[i]
+            starts[target[i] + 1] += 1
+            count += 1
+    for k in range(1, starts.size):
+        starts[k] += starts[k - 1]
+    for k in range(count):
+        order[starts[e_lane[k]]] = k
+        starts[e_lane[k]] += 1
+    return count
+
+
+_entries = _jit(_entries_py)
+
+
+def _link_py(order, count, e_veh, e_lane, e_x, lane, length, periodic, period, leader,
+             follower, gap, gap_behind):
+    """Leader and follower of each vehicle from its entries sorted by (lane, x): road.neighbours.
+
+    A changing vehicle keeps the nearer neighbour of its two lanes, its origin lane winning a
+    tie. On a ring (`periodic`; x wrapped into [0, period)) each lane's last entry follows its
+    first, across the seam.
+    """
     leader[:] = -1
     follower[:] = -1
     gap[:] = np.inf
     gap_behind[:] = np.inf
-    count = 0
-    for i in range(n):
-        e_veh[count] = i
-        e_lane[count] = lane[i]
-        e_x[count] = x[i]
-        count += 1
-        if target[i] != lane[i]:
-            e_veh[count] = i
-            e_lane[count] = target[i]
-            e_x[count] = x[i]
-            count += 1
-    _sort_stable(e_lane, e_x, count, order)
     first = 0  # sorted position where the current lane's entries start
     for p in range(count - 1 + periodic):
         lo = order[p]
@@ -151,38 +165,39 @@ def _neighbours_run_py(x, lane, target, length, periodic, period, leader, follow
             hi = order[p + 1]
             d = e_x[hi] - e_x[lo] - length
         behind, ahead = e_veh[lo], e_veh[hi]
-        # Of a changing vehicle's two lanes the nearer neighbour wins, the origin lane a tie.
         if d < gap[behind] or (d == gap[behind] and e_lane[lo] == lane[behind]):
             gap[behind] = d
             leader[behind] = ahead
         if d < gap_behind[ahead] or (d == gap_behind[ahead] and e_lane[hi] == lane[ahead]):
             gap_behind[ahead] = d
             follower[ahead] = behind
-    return count
 
 
-_neighbours_run = _jit(_neighbours_run_py)
+_link = _jit(_link_py)
 
 
 def _neighbours(x, lane, target, length, periodic, period):
-    """road.neighbours for every run (see _neighbours_run)."""
+    """road.neighbours for every run: one x order, the entries by lane, then the links."""
     b_runs, n = x.shape
     leader = np.empty((b_runs, n), dtype=np.int64)
     follower = np.empty((b_runs, n), dtype=np.int64)
     gap = np.empty((b_runs, n))
     gap_behind = np.empty((b_runs, n))
+    by_x = np.empty(n, dtype=np.int64)
     e_veh = np.empty(2 * n, dtype=np.int64)
     e_lane = np.empty(2 * n, dtype=np.int64)
     e_x = np.empty(2 * n)
     order = np.empty(2 * n, dtype=np.int64)
+    starts = np.empty(max(lane.max(), target.max()) + 2 if lane.size else 1, dtype=np.int64)
     for b in range(b_runs):
-        _neighbours_run(x[b], lane[b], target[b], length, periodic, period, leader[b],
-                        follower[b], gap[b], gap_behind[b], e_veh, e_lane, e_x, order)
+        _order_by_x(x[b], by_x)
+        count = _entries(by_x, x[b], lane[b], target[b], starts, e_veh, e_lane, e_x, order)
+        _link(order, count, e_veh, e_lane, e_x, lane[b], length, periodic, period, leader[b],
+              follower[b], gap[b], gap_behind[b])
     return leader, follower, gap, gap_behind
 
 
-if numba is not None:
-    _neighbours_compiled = numba.njit(cache=True, nogil=True)(_neighbours)
+_neighbours_compiled = _jit(_neighbours)
 
 
 def neighbours(x, lane, target, length, period=None):
@@ -209,51 +224,88 @@ def _mix_py(z):
 _mix = numba.njit(cache=True, inline="always")(_mix_py) if numba is not None else _mix_py
 
 
-def _uniform_grid(seed, purpose, runs, step, n, draw):
-    """cegt.random.uniform on the (runs, vehicles) grid of one step: the same hash chain."""
-    out = np.empty((runs.size, n))
+def _run_stream_py(head, run, step):
+    """The hash chain of cegt.random up to (run, step), `head` = _mix(seed ^ purpose << 48)."""
+    return _mix(_mix(head ^ np.uint64(run)) ^ np.uint64(step))
+
+
+_run_stream = _jit(_run_stream_py, inline="always")
+
+
+def _uniform_of_py(stream, vehicle, draw):
+    """cegt.random.uniform of one vehicle from its run's stream (see _run_stream)."""
+    z = _mix(_mix(stream ^ np.uint64(vehicle)) ^ np.uint64(draw))
+    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
+
+
+_uniform_of = _jit(_uniform_of_py, inline="always")
+
+
+def _uniform_grid(seed, purpose, runs, steps, n, draw):
+    """cegt.random.uniform on the (steps, runs, vehicles) grid: the same hash chain."""
+    out = np.empty((steps.size, runs.size, n))
     head = _mix(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
-    for b in range(runs.size):
-        zr = _mix(_mix(head ^ np.uint64(runs[b])) ^ np.uint64(step))
-        for i in range(n):
-            z = _mix(_mix(zr ^ np.uint64(i)) ^ np.uint64(draw))
-            out[b, i] = np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
+    for t in range(steps.size):
+        for b in range(runs.size):
+            stream = _run_stream(head, runs[b], steps[t])
+            for i in range(n):
+                out[t, b, i] = _uniform_of(stream, i, draw)
     return out
 
 
-if numba is not None:
-    _uniform_grid_compiled = numba.njit(cache=True, nogil=True)(_uniform_grid)
+_uniform_grid_compiled = _jit(_uniform_grid)
 
 
-def uniform_grid(seed: int, purpose: int, runs: np.ndarray, step: int, n: int,
+def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
                  draw: int = 0) -> np.ndarray:
-    return _uniform_grid_compiled(np.uint64(seed), np.uint64(purpose),
-                                  np.ascontiguousarray(runs, dtype=np.int64), np.int64(step),
-                                  np.int64(n), np.int64(draw))
+    """Uniforms of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step."""
+    one = np.ndim(steps) == 0
+    out = _uniform_grid_compiled(np.uint64(seed), np.uint64(purpose),
+                                 np.ascontiguousarray(runs, dtype=np.int64),
+                                 np.atleast_1d(np.asarray(steps, dtype=np.int64)), np.int64(n),
+                                 np.int64(draw))
+    return out[0] if one else out
 
 
-def _vicinity_run_py(s, reward, radius, period, out, order, zeros):
+def _vicinity_py(s, by_s, reward, radius, period, out):
     """One run of policies.cegt.best_in_vicinity as a loop: the highest reward within `radius`,
-    itself then the lowest index on ties. Walks outward in sorted order round the cycle of road
-    positions s in [0, period), a distance d < 0 across the seam counting as d + period (inf on
-    an open road), and stops at the first vehicle out of reach, so the cost is O(N k).
-    `order` is scratch space, `zeros` an all-zero int array (sort by s alone)."""
+    itself then the lowest index on ties. j is within reach of i if s_j - s_i or s_i - s_j, plus
+    `period` where negative (inf on an open road: nothing wraps), is at most `radius`.
+
+    A small fleet compares all pairs without branching; a larger one walks outward in sorted
+    order (`by_s`, stable) round the cycle of road positions and stops at the first vehicle out of
+    reach: O(N k). Both give the same answer (the walk meets distances in increasing order).
+    """
     n = s.size
-    _sort_stable(zeros, s, n, order)
+    if n <= 16:
+        for i in range(n):
+            best_r = reward[i]
+            best_j = -1
+            for j in range(n):
+                fwd = s[j] - s[i]
+                bwd = s[i] - s[j]
+                fwd = fwd + period if fwd < 0 else fwd
+                bwd = bwd + period if bwd < 0 else bwd
+                if j != i and (fwd <= radius or bwd <= radius) and reward[j] > best_r:
+                    best_r = reward[j]
+                    best_j = j
+            out[i] = i if best_j < 0 else best_j
+        return
     for p in range(n):
-        i = order[p]
+        i = by_s[p]
         best_r = reward[i]
         best_j = i
         own = True
         for direction in (1, -1):
             for k in range(1, n):
-                q = (p + direction * k) % n
-                d = s[order[q]] - s[i] if direction > 0 else s[i] - s[order[q]]
+                q = p + direction * k
+                q = q - n if q >= n else (q + n if q < 0 else q)
+                j = by_s[q]
+                d = s[j] - s[i] if direction > 0 else s[i] - s[j]
                 if d < 0:
                     d = d + period
                 if d > radius:
                     break
-                j = order[q]
                 r = reward[j]
                 if r > best_r or (r == best_r and not own and j < best_j):
                     best_r = r
@@ -262,29 +314,28 @@ def _vicinity_run_py(s, reward, radius, period, out, order, zeros):
         out[i] = best_j
 
 
-_vicinity_run = _jit(_vicinity_run_py)
+_vicinity = _jit(_vicinity_py)
 
 
 def _best_in_vicinity(s, reward, radius, period):
     b_runs, n = s.shape
     out = np.empty((b_runs, n), dtype=np.int64)
-    order = np.empty(n, dtype=np.int64)
-    zeros = np.zeros(n, dtype=np.int64)
+    by_s = np.empty(n, dtype=np.int64)
     for b in range(b_runs):
-        _vicinity_run(s[b], reward[b], radius, period, out[b], order, zeros)
+        _order_by_x(s[b], by_s)
+        _vicinity(s[b], by_s, reward[b], radius, period, out[b])
     return out
 
 
-if numba is not None:
-    _best_in_vicinity_compiled = numba.njit(cache=True, nogil=True)(_best_in_vicinity)
+_best_in_vicinity_compiled = _jit(_best_in_vicinity)
 
 
 def best_in_vicinity(x, reward, radius, period=np.inf) -> np.ndarray:
     """`period` (m): a ring of that circumference, x wrapped into [0, period); inf: open road
     (nothing wraps: a distance across the end is infinite)."""
     return _best_in_vicinity_compiled(np.ascontiguousarray(x, dtype=np.float64),
-                                           np.ascontiguousarray(reward, dtype=np.float64),
-                                           float(radius), float(period))
+                                      np.ascontiguousarray(reward, dtype=np.float64),
+                                      float(radius), float(period))
 
 
 def _leaf_sum_py(a, lo, n):
@@ -355,17 +406,39 @@ def _pairwise_sum_py(a, lo, n):
 _pairwise_sum = _jit(_pairwise_sum_py)
 
 
-def _uniform_at_py(head, run, step, vehicle, draw):
-    """cegt.random.uniform of one coordinate, `head` = _mix(seed ^ purpose << 48)."""
-    z = _mix(_mix(_mix(_mix(head ^ np.uint64(run)) ^ np.uint64(step)) ^ np.uint64(vehicle))
-             ^ np.uint64(draw))
-    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
-
-
-_uniform_at = _jit(_uniform_at_py, inline="always")
-
-
 def stream_head(seed: int, purpose: int) -> np.uint64:
     """The seed-and-purpose part of the hash chain of cegt.random (see _uniform_at)."""
     with np.errstate(over="ignore"):
         return _mix_py(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
+
+
+def _accumulate(v, ttc, gap, kind, events, threshold, v_sum, min_ttc, min_gap, below, any_below,
+                imitation, evolutionary, events_vehicle):
+    """metrics.Totals.add as one loop (the same operations: sums, minima and counts)."""
+    b_runs, n = v.shape
+    for b in range(b_runs):
+        any_b = False
+        for i in range(n):
+            v_sum[b, i] += v[b, i]
+            t = ttc[b, i]
+            m = min_ttc[b, i]
+            min_ttc[b, i] = m if (m < t or np.isnan(m)) else t
+            g = np.inf if np.isnan(gap[b, i]) else gap[b, i]
+            m = min_gap[b, i]
+            min_gap[b, i] = m if (m < g or np.isnan(m)) else g
+            if t < threshold:
+                below[b, i] += 1
+                any_b = True
+            imitation[b] += kind[b, i] == 1
+            evolutionary[b] += kind[b, i] == 1 or kind[b, i] == 2
+            events_vehicle[b, i] += events[b, i]
+        any_below[b] += any_b
+
+
+_accumulate_compiled = _jit(_accumulate)
+
+
+def accumulate(v, ttc, gap, kind, events, threshold, *totals) -> None:
+    _accumulate_compiled(np.ascontiguousarray(v), np.ascontiguousarray(ttc),
+                         np.ascontiguousarray(gap), np.ascontiguousarray(kind, dtype=np.int64),
+                         np.ascontiguousarray(events, dtype=np.int64), float(threshold), *totals)

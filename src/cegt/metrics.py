@@ -50,25 +50,31 @@ class Totals:
         self.cum_reward = np.zeros((b, n))
         self.lane_changes = np.zeros((b, n), dtype=np.int64)
 
-    def add(self, frame: dict[str, np.ndarray], events_vehicle: np.ndarray,
+    def add(self, v, ttc, gap, kind, events, cum_reward, lane_changes,
             row: dict[str, np.ndarray]) -> None:
-        """One step: its recorded fields, new collision events per vehicle, per-run rows."""
+        """One step: its speeds, TTC, gaps (NaN without a leader), decision kinds, new collision
+        events per vehicle, cumulative rewards, lane changes, and its per-run rows."""
+        from . import kernels
+
         self.steps += 1
-        self.v_sum += frame["v"]
-        ttc = frame["ttc"]
-        np.minimum(self.min_ttc, ttc, out=self.min_ttc)
-        np.minimum(self.min_gap, np.where(np.isnan(frame["gap"]), np.inf, frame["gap"]),
-                   out=self.min_gap)
-        below = ttc < self.threshold
-        self.below += below
-        self.any_below += below.any(axis=1)
-        kind = frame["kind"]
-        self.imitation += (kind == 1).sum(axis=1)
-        self.evolutionary += ((kind == 1) | (kind == 2)).sum(axis=1)
+        if kernels.enabled():
+            kernels.accumulate(v, ttc, gap, kind, events, self.threshold, self.v_sum,
+                               self.min_ttc, self.min_gap, self.below, self.any_below,
+                               self.imitation, self.evolutionary, self.events_vehicle)
+        else:
+            self.v_sum += v
+            np.minimum(self.min_ttc, ttc, out=self.min_ttc)
+            np.minimum(self.min_gap, np.where(np.isnan(gap), np.inf, gap), out=self.min_gap)
+            below = ttc < self.threshold
+            self.below += below
+            self.any_below += below.any(axis=1)
+            self.imitation += (kind == 1).sum(axis=1)
+            self.evolutionary += ((kind == 1) | (kind == 2)).sum(axis=1)
+            self.events_vehicle += events
         self.events_run += row["collision_events"]
-        self.events_vehicle += events_vehicle
         self.contact += row["colliding_pairs"]
-        self.cum_reward, self.lane_changes = frame["cum_reward"], frame["lane_changes"]
+        self.cum_reward = np.array(cum_reward)  # the caller may reuse its buffers
+        self.lane_changes = np.array(lane_changes)
 
     def run_summary(self, dt: float) -> dict[str, np.ndarray]:
         """Per-run metrics over steps 1..T, arrays shaped (runs,)."""

@@ -54,11 +54,27 @@ def uniform(seed, run, step, vehicle, purpose, draw=0) -> np.ndarray:
     return (bits(seed, run, step, vehicle, purpose, draw) >> _S11).astype(np.float64) * _TO_UNIT
 
 
+def box_muller(u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """N(0, 1) from two independent U[0, 1) (Box and Muller 1958); always numpy's log1p and cos."""
+    return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+
+
 def normal(seed, run, step, vehicle, purpose) -> np.ndarray:
     """N(0, 1) by Box-Muller from two independent uniforms of the same coordinates."""
-    u1 = uniform(seed, run, step, vehicle, purpose, 0)
-    u2 = uniform(seed, run, step, vehicle, purpose, 1)
-    return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+    return box_muller(uniform(seed, run, step, vehicle, purpose, 0),
+                      uniform(seed, run, step, vehicle, purpose, 1))
+
+
+def normal_grid(seed: int, runs: np.ndarray, steps: np.ndarray, n_vehicles: int,
+                purpose: Purpose) -> np.ndarray:
+    """`normal` on the (steps, runs, vehicles) grid, the uniforms compiled when the kernels are on."""
+    from . import kernels
+
+    if kernels.enabled() and seed >= 0 and np.all(steps >= 0):
+        return box_muller(kernels.uniform_grid(seed, int(purpose), runs, steps, n_vehicles, 0),
+                          kernels.uniform_grid(seed, int(purpose), runs, steps, n_vehicles, 1))
+    return normal(seed, np.asarray(runs)[None, :, None], np.asarray(steps)[:, None, None],
+                  np.arange(n_vehicles)[None, None, :], purpose)
 
 
 class Draws:
@@ -79,9 +95,8 @@ class Draws:
         return uniform(self.seed, self._run, self.step, self._vehicle, purpose, draw)
 
     def normal(self, purpose: Purpose) -> np.ndarray:
-        """N(0, 1) by Box-Muller, as `normal` (the transform stays in numpy: same libm)."""
-        u1, u2 = self.uniform(purpose, 0), self.uniform(purpose, 1)
-        return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(2.0 * np.pi * u2)
+        """N(0, 1) by Box-Muller, as `normal`."""
+        return box_muller(self.uniform(purpose, 0), self.uniform(purpose, 1))
 
     def normal_per_run(self, purpose: Purpose) -> np.ndarray:
         return normal(self.seed, self._run[:, 0], self.step, 0, purpose)

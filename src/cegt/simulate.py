@@ -255,53 +255,88 @@ def complete_block(config: Config, block: dict[str, np.ndarray]) -> dict[str, np
 
 Sink = Callable[[dict[str, np.ndarray], np.ndarray], None]  # (kept block, its step indices)
 
+# The fields of a step as the recorder holds them: floats, then integers (kind and flags too);
+# "events" (new collision events per vehicle) feeds the totals and is not a trajectory field.
+FLOAT_FIELDS = ("x", "y", "v", "a", "vy", "ay", "gap", "ttc", "ttc_signed", "reward",
+                "reward_safety", "reward_efficiency", "reward_cooperation", "reward_collision",
+                "a_causal", "cum_reward", "causal_influence", "p_imitation")
+INT_FIELDS = ("lane", "target_lane", "kind", "in_collision", "changing_lane", "lane_changes",
+              "events")
+_NARROW = {"kind": np.int8, "in_collision": bool, "changing_lane": bool}
+_FLOAT_AT = {name: k for k, name in enumerate(FLOAT_FIELDS)}
+_INT_AT = {name: k for k, name in enumerate(INT_FIELDS)}
+
 
 class Recorder:
-    """Keeps the kept steps' fields (`kept_steps`) and the running totals of the summaries.
+    """The kept steps' fields (`kept_steps`) in preallocated blocks, and the summaries' totals.
 
-    With a `sink`, kept steps are handed over in blocks of about `block_rows` rows (vehicle-steps)
-    and dropped, so a long run of many vehicles never holds its whole trajectory.
+    A step's fields go to `slot(t)`: (floats, ints) arrays (fields, runs, vehicles) that the
+    compiled step writes directly and `add` fills from a frame dict otherwise. With a `sink`,
+    kept steps are handed over in blocks of about `block_rows` rows (vehicle-steps) and dropped,
+    so a long run of many vehicles never holds its whole trajectory.
     """
 
     def __init__(self, config: Config, shape: tuple[int, int], sink: Sink | None = None,
                  block_rows: int = 1 << 20):
-        self.config, self.sink = config, sink
-        self.kept = set(kept_steps(config).tolist())
-        self.block_steps = max(1, block_rows // max(shape[0] * shape[1], 1))
-        self.frames: list[dict[str, np.ndarray]] = []
-        self.frame_steps: list[int] = []
+        self.config, self.sink, self.shape = config, sink, shape
+        kept = kept_steps(config)
+        self.kept = set(kept.tolist())
+        size = max(1, block_rows // max(shape[0] * shape[1], 1)) if sink else max(kept.size, 1)
+        self.floats = np.empty((min(size, max(kept.size, 1)), len(FLOAT_FIELDS), *shape))
+        self.ints = np.empty((self.floats.shape[0], len(INT_FIELDS), *shape), dtype=np.int64)
+        self.scratch = (np.empty((len(FLOAT_FIELDS), *shape)),
+                        np.empty((len(INT_FIELDS), *shape), dtype=np.int64))
+        self.held: list[int] = []  # steps in the block, in order
         self.rows: list[dict[str, np.ndarray]] = []
         self.totals = metrics.Totals(shape, config.metrics.ttc_threshold)
 
-    def add(self, t: int, frame: dict[str, np.ndarray], row: dict[str, np.ndarray],
-            events_vehicle: np.ndarray | None = None) -> None:
+    def slot(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Where step t's fields are to be written."""
+        if t not in self.kept:
+            return self.scratch
+        k = len(self.held)
+        return self.floats[k], self.ints[k]
+
+    def add(self, t: int, row: dict[str, np.ndarray], frame: dict[str, np.ndarray] | None = None,
+            events: np.ndarray | None = None) -> None:
+        """Step t is done: its per-run row, and its fields (if not already written to `slot(t)`)."""
+        floats, ints = self.slot(t)
+        if frame is not None:
+            for k, name in enumerate(FLOAT_FIELDS):
+                floats[k] = frame[name]
+            for k, name in enumerate(INT_FIELDS[:-1]):
+                ints[k] = frame[name]
+            ints[-1] = 0 if events is None else events
         if t > 0:
-            self.totals.add(frame, events_vehicle, row)
+            f, i = _FLOAT_AT, _INT_AT
+            self.totals.add(floats[f["v"]], floats[f["ttc"]], floats[f["gap"]], ints[i["kind"]],
+                            ints[i["events"]], floats[f["cum_reward"]], ints[i["lane_changes"]],
+                            row)
         self.rows.append(row)
         if t in self.kept:
-            self.frames.append(frame)
-            self.frame_steps.append(t)
-            if self.sink is not None and len(self.frames) >= self.block_steps:
+            self.held.append(t)
+            if self.sink is not None and len(self.held) == self.floats.shape[0]:
                 self._flush()
 
-    def _stacked(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        fields = self.frames[0].keys() if self.frames else ()
-        block = {k: np.stack([f[k] for f in self.frames]) for k in fields}
-        steps = np.asarray(self.frame_steps, dtype=np.int64)
-        self.frames, self.frame_steps = [], []
-        return (complete_block(self.config, block) if steps.size else {}), steps
+    def _block(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        k = len(self.held)
+        block = {name: self.floats[:k, j] for j, name in enumerate(FLOAT_FIELDS)}
+        block.update({name: self.ints[:k, j].astype(_NARROW.get(name, np.int64))
+                      for j, name in enumerate(INT_FIELDS[:-1])})
+        steps = np.asarray(self.held, dtype=np.int64)
+        self.held = []
+        return complete_block(self.config, block), steps
 
     def _flush(self) -> None:
-        block, steps = self._stacked()
-        if steps.size:
-            self.sink(block, steps)
+        if self.held:
+            self.sink(*self._block())
 
     def result(self, runs: np.ndarray) -> BatchResult:
         if self.sink is not None:
             self._flush()
             trajectories, kept = {}, np.zeros(0, dtype=np.int64)
         else:
-            trajectories, kept = self._stacked()
+            trajectories, kept = self._block()
         b = len(runs)
         keys = sorted({k for row in self.rows for k in row})
         steps = {k: np.stack([np.asarray(row.get(k, np.full(b, np.nan)), dtype=float)
@@ -345,22 +380,23 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                     period_of(config.road))
     state = replace(state, leader=nb.leader)
     recorder = Recorder(config, (b, n), sink)
-    recorder.add(0, _snapshot(state, nb, y, vy, ay, None), {
-        "c_bar": np.zeros(b), "e_causal": np.zeros(b), "colliding_pairs": np.zeros(b, np.int64),
-        "collision_events": np.zeros(b, np.int64)})
+    recorder.add(0, {"c_bar": np.zeros(b), "e_causal": np.zeros(b),
+                     "colliding_pairs": np.zeros(b, np.int64),
+                     "collision_events": np.zeros(b, np.int64)},
+                 _snapshot(state, nb, y, vy, ay, None))
     if fused.supports(config, policy, advance):
         loop = fused.Loop(config, policy, seed, runs, state)
         for t in range(1, config.n_steps + 1):
-            frame, row = loop.step()
-            recorder.add(t, frame, row, frame.pop("events"))
+            recorder.add(t, loop.step(*recorder.slot(t)))
             if on_step is not None:
                 on_step()
         return recorder.result(runs)
     style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
     for _ in range(config.n_steps):
         state, rec = step(config, policy, state, seed, runs, style, advance)
-        recorder.add(state.step, _snapshot(state, rec.nb, rec.y, rec.vy, rec.ay, rec),
-                     _step_row(state, rec), rec.events.per_vehicle((b, n)))
+        recorder.add(state.step, _step_row(state, rec),
+                     _snapshot(state, rec.nb, rec.y, rec.vy, rec.ay, rec),
+                     rec.events.per_vehicle((b, n)))
         if on_step is not None:
             on_step()
     return recorder.result(runs)
