@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib
+from pathlib import Path
 from typing import Iterable
 
 import numpy as np
@@ -10,8 +13,8 @@ import numpy as np
 from . import scenarios
 from .config import POLICY_NAMES, Config, ConfigError, apply_overrides, validate
 from .policies import make_policy
-from .results import Results, concat, tables, version
-from .simulate import simulate_batch
+from .results import FolderWriter, Results, concat, tables, version
+from .simulate import kept_steps, simulate_batch
 
 
 def resolve_config(scenario: str | Config = "case1", policies: str | Iterable[str] | None = None,
@@ -48,24 +51,36 @@ def run_indices(config: Config) -> np.ndarray:
 def simulate(scenario: str | Config = "case1", policies: str | Iterable[str] | None = None,
              runs: int | None = None, seed: int | None = None, duration: float | None = None,
              overrides: Iterable[str] = (), batch_size: int | None = None,
-             run_ids: Iterable[int] | None = None, progress=None) -> Results:
+             run_ids: Iterable[int] | None = None, progress=None,
+             out: str | Path | None = None) -> Results:
     """Simulate every requested policy on the same runs and return their tables.
 
     A run's result depends only on (configuration, seed, run index): `batch_size` and `run_ids`
     change how the work is cut, never what it computes. `progress`, if given, is called once per
-    simulated step of a batch with the number of vehicle-steps done.
+    simulated step of a batch with the number of vehicle-steps done. With `out`, the results
+    folder is written while simulating: trajectories are streamed to out/trajectories.parquet in
+    row groups, never held whole, and the returned Results has every table but an empty
+    `trajectories` (read them with `load_results(out)`).
     """
     config = resolve_config(scenario, policies, runs, seed, duration, overrides)
     ids = run_indices(config) if run_ids is None else np.asarray(list(run_ids), dtype=np.int64)
     size = len(ids) if not batch_size else int(batch_size)
-    parts = []
-    for name in config.run.policies:
-        policy = make_policy(name, config)
-        for start in range(0, len(ids), max(size, 1)):
-            chunk = ids[start:start + size]
-            on_step = None if progress is None else (lambda c=chunk: progress(
-                len(c) * config.vehicles.n_vehicles))
-            batch = simulate_batch(config, policy, config.run.seed, chunk, on_step)
-            parts.append(tables(config, name, batch, config.run.seed, config.run.policies))
-    data = concat(parts)
-    return Results(config=config, version=version(), **data)
+    if out is not None:  # a streamed batch hands whole runs over at once (see FolderWriter)
+        rows = len(kept_steps(config)) * config.vehicles.n_vehicles
+        block = importlib.import_module(".simulate", __package__).STREAM_BLOCK_ROWS
+        size = min(size, max(1, block // max(rows, 1)))
+    writer = FolderWriter(out, config) if out is not None else contextlib.nullcontext()
+    with writer:
+        parts = []
+        for name in config.run.policies:
+            policy = make_policy(name, config)
+            for start in range(0, len(ids), max(size, 1)):
+                chunk = ids[start:start + size]
+                on_step = None if progress is None else (lambda c=chunk: progress(
+                    len(c) * config.vehicles.n_vehicles))
+                sink = writer.sink(name, chunk) if out is not None else None
+                batch = simulate_batch(config, policy, config.run.seed, chunk, on_step, sink=sink)
+                parts.append(tables(config, name, batch, config.run.seed, config.run.policies))
+        if out is not None:
+            return writer.close(parts, version())
+    return Results(config=config, version=version(), **concat(parts))

@@ -26,6 +26,7 @@ class Case:
     runs: int
     steps: int
     repetitions: int
+    recording: str = "memory"  # memory: every step kept in memory; streamed: to Parquet on disk
 
     def overrides(self) -> list[str]:
         if self.case == "highway":
@@ -43,6 +44,8 @@ def cases(quick: bool = False) -> list[Case]:
         for p in POLICIES:
             out.append(Case("highway", p, n, 1, 100, reps))
         out.append(Case("highway", "sumo-krauss", n, 1, 100, reps))
+    # The memory target: 10,000 vehicles for 1,000 steps, every step streamed to Parquet.
+    out.append(Case("highway", "cegt", 10000, 1, 100 if quick else 1000, 1, "streamed"))
     return out
 
 
@@ -98,6 +101,17 @@ def measure(case: Case) -> dict:
         krauss = bridge.krauss_seconds
         times = [krauss(config, runs) for _ in range(case.repetitions)]
         note = "SUMO Krauss through libsumo, same road and vehicles"
+    elif case.recording == "streamed":
+        import tempfile
+
+        from .api import simulate
+
+        simulate(config, duration=0.1)  # compile and warm up
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            simulate(config, out=Path(tmp) / "results")
+            times.append(time.perf_counter() - start)
+        note = "simulation and writing trajectories.parquet (every step), streamed in row groups"
     else:
         p = make_policy(policy, config)
         simulate_batch(config, p, 0, runs[:1])  # compile and warm up

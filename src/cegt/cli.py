@@ -48,7 +48,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a configuration field, e.g. --set dynamics.dt=0.05 (repeatable)")
     s.add_argument("--batch-size", type=int, default=None, help="runs simulated together")
-    s.add_argument("--out", required=True, help="results folder to write")
+    keep = s.add_mutually_exclusive_group()
+    keep.add_argument("--record-every", type=int, default=None, metavar="K",
+                      help="keep the trajectories of every K-th step (steps 0, K, 2K, ...; "
+                           "the summaries still use every step); same as --set run.record_every=K")
+    keep.add_argument("--summary-only", action="store_true",
+                      help="keep no trajectories, only the per-run, per-vehicle and per-step tables")
+    s.add_argument("--out", required=True, help="results folder to write (trajectories are "
+                                                   "streamed to it in row groups)")
     s.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
     so = sub.add_parser("sumo", help="run policies inside SUMO (needs the extra cegt[sumo]) and "
@@ -78,6 +85,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="runs per experiment for collision counts (default 100)")
     pp.add_argument("--runs-curves", type=int, default=10,
                     help="runs shown in the curves (the first of the same runs, default 10)")
+    pp.add_argument("--runs-sumo", type=int, default=10, help="runs per policy and case inside SUMO, "
+                    "the first of the same runs (default 10; 0: none; needs the extra cegt[sumo])")
     pp.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
     pp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="a Dask scheduler address, or 'local' for a LocalCluster of --workers "
@@ -223,16 +232,17 @@ def cmd_simulate(args) -> int:
     from .api import resolve_config, simulate
 
     _check_run_args(args)
+    keep = [] if args.record_every is None else [f"run.record_every={args.record_every}"]
+    keep = ["run.record_every=0"] if args.summary_only else keep
     config = resolve_config(args.scenario, args.policy, args.runs, args.seed, args.duration,
-                            args.overrides)
+                            args.overrides + keep)
     out = check_out_dir(args.out)
     total = len(config.run.policies) * config.run.runs * config.n_steps * config.vehicles.n_vehicles
     start = time.perf_counter()
     with tqdm(total=total, unit=" veh-steps", unit_scale=True, disable=args.quiet or None,
               desc="simulate", file=sys.stderr) as bar:
-        results = simulate(config, batch_size=args.batch_size, progress=bar.update)
+        results = simulate(config, batch_size=args.batch_size, progress=bar.update, out=out)
     elapsed = time.perf_counter() - start
-    results.save(out)
     if not args.quiet:
         with_pd_options(lambda: print(results.summary().round(3).to_string()))
         print(f"{total:,} vehicle-steps in {elapsed:.2f} s; results in {out}/")
@@ -349,7 +359,8 @@ def cmd_paper(args) -> int:
 
     preset_cases(args.preset)
     beside = _beside(args.beside, out)
-    job = Job(args.runs_collisions, args.runs_curves, args.seed, args.quick, args.preset)
+    job = Job(args.runs_collisions, args.runs_curves, args.seed, args.quick, args.preset,
+              args.runs_sumo)
     run_paper(out, job, workers=args.workers, progress=not args.quiet, scheduler=args.scheduler,
               beside=beside)
     return 0

@@ -8,6 +8,7 @@ interrupted write never leaves a file that looks complete.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -209,6 +210,96 @@ def save(results: Results, folder: str | Path) -> Path:
     return folder
 
 
+class FolderWriter:
+    """A results folder written while simulating, for runs too large to hold in memory.
+
+    Kept trajectories are appended to trajectories.parquet in row groups of exactly
+    `simulate.STREAM_BLOCK_ROWS` rows (the last one shorter), rows ordered by (policy, run, step,
+    vehicle) as long as each batch hands over whole runs or is a single run (`api.simulate`
+    sizes its batches so); so the file's bytes do not depend on the batching. The small tables
+    and the manifest are written at `close`. Until then the trajectories are a hidden temporary
+    file, so nothing looks complete; `abort` (any exception inside `with`) removes it, and the
+    folder if this writer made it.
+    """
+
+    def __init__(self, folder: str | Path, config: Config):
+        self.folder, self.config = Path(folder), config
+        self.made = not self.folder.exists()
+        self.folder.mkdir(parents=True, exist_ok=True)
+        (self.folder / "manifest.json").unlink(missing_ok=True)
+        remove_stale_temporaries(self.folder)
+        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=".trajectories.parquet.", suffix=".tmp")
+        os.close(fd)
+        self.tmp = Path(tmp)
+        self.writer = None
+        self.pending: list[pd.DataFrame] = []  # rows not yet in a full row group
+
+    def __enter__(self) -> FolderWriter:
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if kind is not None:
+            self.abort()
+
+    def sink(self, policy: str, runs: np.ndarray):
+        """The Recorder sink of one batch of `policy`."""
+        def write(block: dict[str, np.ndarray], kept: np.ndarray) -> None:
+            self._write(trajectory_table(self.config, policy, block, kept, runs,
+                                         self.config.run.policies))
+        return write
+
+    def _write(self, table: pd.DataFrame, last: bool = False) -> None:
+        """Queue `table`; write every full row group (and, if `last`, the rest)."""
+        from .simulate import STREAM_BLOCK_ROWS
+
+        self.pending.append(table)
+        rows = sum(len(t) for t in self.pending)
+        if rows < STREAM_BLOCK_ROWS and not last:
+            return
+        queued = pd.concat(self.pending, ignore_index=True) if len(self.pending) > 1 else table
+        full = len(queued) // STREAM_BLOCK_ROWS * STREAM_BLOCK_ROWS
+        stop = len(queued) if last else full
+        for start in range(0, stop, STREAM_BLOCK_ROWS):
+            self._row_group(queued.iloc[start:start + STREAM_BLOCK_ROWS])
+        self.pending = [] if last or full == len(queued) else [queued.iloc[full:]]
+
+    def _row_group(self, table: pd.DataFrame) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        arrow = pa.Table.from_pandas(table, preserve_index=False)
+        if self.writer is None:
+            self.writer = pq.ParquetWriter(self.tmp, arrow.schema)
+        self.writer.write_table(arrow, row_group_size=len(table) or None)
+
+    def close(self, parts: list[dict[str, pd.DataFrame]], version_: str) -> Results:
+        """Write the other tables, move the trajectories into place, then the manifest."""
+        data = concat(parts)
+        self._write(data["trajectories"], last=True)  # empty: the rest, or every column
+        if self.writer is None:
+            self._row_group(data["trajectories"])
+        self.writer.close()
+        write_text(self.folder / "config.toml", dumps_toml(self.config, version_))
+        for name in TABLES[1:]:
+            atomic_write(self.folder / f"{name}.parquet",
+                         lambda p, t=data[name]: t.to_parquet(p, index=False, engine="pyarrow"))
+        os.chmod(self.tmp, 0o644)
+        _fsync(self.tmp)
+        os.replace(self.tmp, self.folder / "trajectories.parquet")
+        write_manifest(self.folder, ["config.toml"] + [f"{name}.parquet" for name in TABLES])
+        data["trajectories"] = data["trajectories"].iloc[:0]
+        return Results(config=self.config, version=version_, **data)
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            with contextlib.suppress(Exception):
+                self.writer.close()
+        self.tmp.unlink(missing_ok=True)
+        if self.made:
+            with contextlib.suppress(OSError):
+                self.folder.rmdir()  # only if empty: never remove what someone else put there
+
+
 def _is_inside_name(name) -> bool:
     """A relative path below the folder: no absolute path, no empty, `.` or `..` part, no
     backslash or NUL."""
@@ -251,6 +342,20 @@ def verify(folder: Path, names: list[str] | None = None) -> dict:
     return manifest
 
 
+def in_order(trajectories: pd.DataFrame) -> pd.DataFrame:
+    """Rows ordered by (policy, run, step, vehicle), as in memory (a streamed file is grouped by
+    blocks of steps); a table already in that order is returned as it is."""
+    keys = ["policy", "run", "step", "vehicle"]
+    if trajectories.empty or not set(keys) <= set(trajectories.columns):
+        return trajectories
+    codes = [trajectories[k].cat.codes.to_numpy() if k == "policy" else trajectories[k].to_numpy()
+             for k in keys]
+    order = np.lexsort(codes[::-1])
+    if np.all(order[1:] > order[:-1]):
+        return trajectories
+    return trajectories.take(order).reset_index(drop=True)
+
+
 def load_results(folder: str | Path) -> Results:
     """Read a results folder written by `cegt simulate` (checked against its manifest)."""
     folder = Path(folder)
@@ -274,6 +379,7 @@ def load_results(folder: str | Path) -> Results:
     except (OSError, ValueError) as err:
         raise ResultsError(f"{folder}: unreadable table ({err.__class__.__name__}: {err})") \
             from None
+    data["trajectories"] = in_order(data["trajectories"])
     for name, columns in REQUIRED_COLUMNS.items():
         lacking = [c for c in columns if c not in data[name].columns]
         if lacking:

@@ -254,6 +254,7 @@ def complete_block(config: Config, block: dict[str, np.ndarray]) -> dict[str, np
 
 
 Sink = Callable[[dict[str, np.ndarray], np.ndarray], None]  # (kept block, its step indices)
+STREAM_BLOCK_ROWS = 1 << 18  # rows (vehicle-steps) a sink receives at a time: ~60 MB of fields
 
 # The fields of a step as the recorder holds them: floats, then integers (kind and flags too);
 # "events" (new collision events per vehicle) feeds the totals and is not a trajectory field.
@@ -277,11 +278,12 @@ class Recorder:
     """
 
     def __init__(self, config: Config, shape: tuple[int, int], sink: Sink | None = None,
-                 block_rows: int = 1 << 20):
+                 block_rows: int | None = None):
         self.config, self.sink, self.shape = config, sink, shape
         kept = kept_steps(config)
         self.kept = set(kept.tolist())
-        size = max(1, block_rows // max(shape[0] * shape[1], 1)) if sink else max(kept.size, 1)
+        rows = STREAM_BLOCK_ROWS if block_rows is None else block_rows
+        size = max(1, rows // max(shape[0] * shape[1], 1)) if sink else max(kept.size, 1)
         self.floats = np.empty((min(size, max(kept.size, 1)), len(FLOAT_FIELDS), *shape))
         self.ints = np.empty((self.floats.shape[0], len(INT_FIELDS), *shape), dtype=np.int64)
         self.scratch = (np.empty((len(FLOAT_FIELDS), *shape)),
