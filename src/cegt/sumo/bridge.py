@@ -503,10 +503,12 @@ def warm_up(config: Config, policy: Policy | SumoDriver, seed: int, runs: np.nda
 
 def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, runs: np.ndarray,
               folder: Path, options: Options, timing: Timing,
-              on_step: Callable[[], None] | None = None):
+              on_step: Callable[[], None] | None = None,
+              networks: dict[tuple[str, str], Path] | None = None):
     """Simulate one batch of runs in one SUMO simulation: (BatchResult, SUMO's per-run columns).
 
-    `policy` is an engine policy, or None for SUMO's driver `name` (one of DRIVERS).
+    `policy` is an engine policy, or None for SUMO's driver `name` (one of DRIVERS). `networks`
+    holds the networks already built (see `network.build_network`).
     """
     t_setup = time.perf_counter()
     folder.mkdir(parents=True, exist_ok=True)
@@ -515,7 +517,7 @@ def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, r
     b, n = state0.shape
     lay = layout(config, state0.x, lane_edges=single_lane_edges(policy is None, state0))
     ids = vehicle_ids(b, n)
-    net = build_network(config, lay, folder, home)
+    net = build_network(config, lay, folder, home, networks)
     routes = write_routes(config, lay, ids, state0.x, state0.v, state0.lane, name, folder)
     driver = SumoDriver(name) if policy is None else None
     engine_config = driven_config(config) if policy is None else config
@@ -543,11 +545,15 @@ def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, r
 
 def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
                   options: Options = Options(),
-                  progress: Callable[[int], None] | None = None) -> SumoRun:
+                  progress: Callable[[int], None] | None = None,
+                  files: str | Path | None = None) -> SumoRun:
     """Run each policy on the configuration's runs inside SUMO and save a results folder.
 
     The folder has the same tables as `cegt simulate` (runs.parquet with SUMO's columns beside the
-    engine's) and `sumo/<policy>/` with SUMO's network, routes, collision and SSM output and log.
+    engine's). SUMO's network, routes, collision and SSM output and log go to `files/<policy>/`
+    with `files/bridge.json` (default `out/sumo`, covered by the manifest). Those files name
+    absolute paths and SUMO's own timestamps: `cegt paper` sends them to a temporary folder, so that
+    its outputs are the same bytes on every run.
     """
     _check(config)
     names = tuple(policies)
@@ -559,6 +565,7 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
         raise ConfigError(f"policy list {','.join(names)}: a policy is named twice")
     ls, home = load_libsumo()
     out = Path(out)
+    files = out / "sumo" if files is None else Path(files)
     # The manifest marks a complete folder: drop an old one before any file changes.
     (out / "manifest.json").unlink(missing_ok=True)
     ids = np.arange(config.run.runs, dtype=np.int64)
@@ -566,13 +573,14 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
     parts, report = [], {"sumo_version": _sumo_version(ls), "cegt_version": version(),
                          "policies": {}}
     n = config.vehicles.n_vehicles
+    networks: dict[tuple[str, str], Path] = {}  # every policy drives on the same roads
     for name in names:
         policy = None if name in DRIVERS else make_policy(name, config)
         # SUMO's drivers draw random numbers from SUMO's generator, shared by all vehicles of a
         # simulation: each run gets its own simulation so that it depends on its run index only.
         step = 1 if policy is None else size
         chunks = [ids[s:s + step] for s in range(0, len(ids), step)]
-        base = out / "sumo" / name
+        base = files / name
         if base.exists():
             shutil.rmtree(base)
         timing, commands = Timing(), []
@@ -581,7 +589,7 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
                 f"run{chunk[0]}" if policy is None else f"batch{k}")
             on_step = None if progress is None else (lambda c=chunk: progress(len(c) * n))
             batch, columns, cmd = run_batch(ls, home, config, name, policy, chunk, folder, options,
-                                            timing, on_step)
+                                            timing, on_step, networks)
             part = tables(config, name, batch, config.run.seed, names)
             for key, value in columns.items():
                 part["runs"][key] = value
@@ -594,12 +602,13 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
     data = concat(parts)
     results = Results(config=config, version=version(), **data)
     report["options"] = dataclasses.asdict(options)
-    write_text(out / "sumo" / "bridge.json", json.dumps(report, indent=2, default=str) + "\n")
+    write_text(files / "bridge.json", json.dumps(report, indent=2, default=str) + "\n")
     results.save(out)
-    sumo_files = ["sumo/bridge.json"] + [
-        str(p.relative_to(out)) for name in names for p in sorted((out / "sumo" / name).rglob("*"))
-        if p.is_file()]
-    write_manifest(out, ["config.toml"] + [f"{t}.parquet" for t in TABLES] + sumo_files)
+    if files.resolve().is_relative_to(out.resolve()):  # SUMO's files are part of the folder
+        sumo_files = [str((files / "bridge.json").relative_to(out))] + [
+            str(p.relative_to(out)) for name in names for p in sorted((files / name).rglob("*"))
+            if p.is_file()]
+        write_manifest(out, ["config.toml"] + [f"{t}.parquet" for t in TABLES] + sumo_files)
     return SumoRun(results=results, report=report)
 
 

@@ -115,12 +115,23 @@ def write_plain(lay: Layout, folder: Path, speed: float) -> tuple[Path, Path]:
     return node_file, edge_file
 
 
-def build_network(config: Config, lay: Layout, folder: Path, sumo_home: str) -> Path:
-    """Write the plain XML and run netconvert; SumoError with netconvert's message on failure."""
+def build_network(config: Config, lay: Layout, folder: Path, sumo_home: str,
+                  built: dict[tuple[str, str], Path] | None = None) -> Path:
+    """Write the plain XML and run netconvert; SumoError with netconvert's message on failure.
+
+    `built` maps the plain XML of networks built before (nodes, edges) to their file: a network
+    met again is copied instead of rebuilt (netconvert takes about 0.1 s to start), so that the
+    policies of one `simulate_sumo` call, which drive on the same roads, build each road once. The
+    copy's header comment still names the input files of the folder it was first built in.
+    """
     folder.mkdir(parents=True, exist_ok=True)
     # The lane speed limit is v_max: SUMO's own drivers then aim for the same top speed as ours.
     node_file, edge_file = write_plain(lay, folder, max(config.dynamics.v_max, 0.1))
     net = folder / "net.net.xml"
+    key = (node_file.read_text(encoding="utf-8"), edge_file.read_text(encoding="utf-8"))
+    if built is not None and key in built and built[key].is_file():
+        write_text(net, built[key].read_text(encoding="utf-8"))
+        return net
     exe = Path(sumo_home) / "bin" / "netconvert"
     cmd = [str(exe), "--node-files", str(node_file), "--edge-files", str(edge_file),
            "--output-file", str(net), "--offset.disable-normalization", "true",
@@ -135,6 +146,8 @@ def build_network(config: Config, lay: Layout, folder: Path, sumo_home: str) -> 
         errors = [ln.removeprefix("Error:").strip() for ln in lines if ln.startswith("Error")]
         detail = "; ".join(errors) or (lines[-1] if lines else "no output")
         raise SumoError(f"netconvert failed (exit {done.returncode}): {detail}")
+    if built is not None:
+        built[key] = net
     return net
 
 

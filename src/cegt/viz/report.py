@@ -124,3 +124,12 @@ def comparison_html(table: pd.DataFrame, labels: list[str], other: Path) -> str:
             f"<code>{html.escape(str(other))}</code> ({counts}).</p><table><thead><tr>"
             + "".join(f"<th>{html.escape(c)}</th>" for c in head)
             + f"</tr></thead><tbody>{''.join(rows)}</tbody></table>")
+
+
+def sumo_html(table: pd.DataFrame | None, note: str) -> str:
+    """The SUMO section: the collision counts of every policy judged by SUMO beside ours, or the
+    one line saying why the section is left out."""
+    if table is None:
+        return f"<p>{html.escape(note)}</p>"
+    shown = table.astype(object).where(table.notna(), "")  # drivers have no engine-only count
+    return f"<p>{html.escape(note)}</p>" + table_html(shown, list(table.columns))
