@@ -131,6 +131,19 @@ def imitation_probability(a_causal: np.ndarray, alpha: float, beta: float) -> np
     return 0.5 * (1.0 + np.tanh(0.5 * beta * (a_causal - alpha)))
 
 
+def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
+    """The A_causal above which a vehicle imitates, given its strategy draw R = u (Algorithm 1).
+
+    R < P_imitation(A) (eq. 17) holds exactly when A > alpha + logit(R) / beta, so the decision
+    needs no function of A: the threshold is a function of the draw alone, made for a block of
+    steps at once, and the decision is one comparison (with beta = 0, P = 1/2 for every A).
+    """
+    if beta == 0:
+        return np.where(u < 0.5, -np.inf, np.inf)
+    with np.errstate(divide="ignore"):
+        return alpha + (np.log(u) - np.log1p(-u)) / beta
+
+
 def effectiveness(step_reward: np.ndarray, cm: float, c_bar: np.ndarray,
                   mean_total_before: np.ndarray) -> np.ndarray:
     """E_causal(t) = mean_i r_s,i(t) (cm + C_bar(t)) / mean_{tau<t} R_total(tau) (eq. 3-4).

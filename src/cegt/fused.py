@@ -19,12 +19,13 @@ import numpy as np
 
 from . import causal, kernels, lanechange
 from .config import Config
+from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _best_trial, _jit, _run_stream, _uniform_of
 from .policies.base import DecisionKind, trial_offsets
 from .random import Purpose, normal_grid
 
 ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
-BLOCK = 64  # steps whose normal draws are made in one vectorised call
+BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
 IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
 
 
@@ -110,13 +111,17 @@ def _segment(e_lane, order, count, lane):
 _segment = _jit(_segment)
 
 
-def _step_py(P, periodic, n_lanes, heads, runs, step, x, v, lane, target, desired, elapsed, lane_changes,
-             reward, cum_reward, leader, mom, c_bar, c_low, c_high, total_sum, keys, a_causal,
-             p_imitation, noise, offsets, pos_c, vel_c, acc_c, out_f, out_i, out_r):
+def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, lane, target,
+             desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
+             total_sum, keys, causal_noise, threshold, noise, offsets, pos_c, vel_c, acc_c, out_f,
+             out_i, out_r):
     """One step of every run, in place on the state arrays; returns this step's contact keys.
 
     Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
-    recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS) and per-run rows (ROW_FIELDS).
+    recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS; P_imitation of CEGT is left to the caller)
+    and per-run rows (ROW_FIELDS). CEGT (`is_cegt`): A_causal = cm * causal_noise + C_bar(t - 1)
+    (eq. 16) and imitation where A_causal > threshold (causal.imitation_threshold); EGT:
+    A_causal = 0 and imitation where R < p_fixed.
     """
     (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
      sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
@@ -141,7 +146,8 @@ def _step_py(P, periodic, n_lanes, heads, runs, step, x, v, lane, target, desire
     order = np.empty(2 * n, dtype=np.int64)
     by_s = np.empty(n, dtype=np.int64)
     starts = np.empty(n_lanes + 1, dtype=np.int64)
-    u_strategy = np.empty(n)
+    a_c = np.empty(n)
+    imitates = np.empty(n, dtype=np.bool_)
     best_j = np.empty(n, dtype=np.int64)
     coop = np.empty(n)
     v_new = np.empty(n)
@@ -201,18 +207,23 @@ def _step_py(P, periodic, n_lanes, heads, runs, step, x, v, lane, target, desire
         for i in range(n):
             u = _uniform_of(s_coop, i, 0)
             coop[i] = coop_scale * (neg_lam * (c_low[b] + (c_high[b] - c_low[b]) * u))
-            u_strategy[i] = _uniform_of(s_strategy, i, 0)
-            any_imitating = any_imitating or u_strategy[i] < p_imitation[b, i]
+            if is_cegt:
+                a_c[i] = cm * causal_noise[b, i] + c_bar[b]
+                imitates[i] = a_c[i] > threshold[b, i]
+            else:
+                a_c[i] = 0.0
+                imitates[i] = _uniform_of(s_strategy, i, 0) < p_fixed
+            any_imitating = any_imitating or imitates[i]
         if any_imitating:
             _vicinity(s, by_s, reward[b], vicinity, period, best_j)
         v_sum = _pairwise_sum(vb, 0, n)
         for i in range(n):
-            if u_strategy[i] < p_imitation[b, i]:
+            if imitates[i]:
                 tv = vb[best_j[i]] + sigma * noise[b, i]
                 out_i[2, b, i] = IMITATION
             else:
                 vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
-                tv = _best_trial(vb[i], gap[i], vl, v_sum - vb[i], coop[i] + a_causal[b, i],
+                tv = _best_trial(vb[i], gap[i], vl, v_sum - vb[i], coop[i] + a_c[i],
                                  offsets, nf, horizon, safety_base, efficiency_base, penalty,
                                  d_safe, length, v_min, v_max, score)
                 out_i[2, b, i] = MUTATION
@@ -284,7 +295,7 @@ def _step_py(P, periodic, n_lanes, heads, runs, step, x, v, lane, target, desire
             r = 0.0 + safety
             r = r + efficiency
             r = r + coop[i]
-            r = r + a_causal[b, i]
+            r = r + a_c[i]
             r = r + collision
             rw[i] = r
             out_f[10, b, i], out_f[11, b, i] = safety, efficiency
@@ -370,11 +381,11 @@ def _step_py(P, periodic, n_lanes, heads, runs, step, x, v, lane, target, desire
             out_f[0, b, i], out_f[2, b, i] = x_new[i], v_new[i]
             out_f[3, b, i] = (v_new[i] - vb[i]) / dt
             out_f[9, b, i] = rw[i]
-            out_f[14, b, i] = a_causal[b, i]
+            out_f[14, b, i] = a_c[i]
             cum_reward[b, i] = cum_reward[b, i] + rw[i]
             out_f[15, b, i] = cum_reward[b, i]
             out_f[16, b, i] = infl[i]
-            out_f[17, b, i] = p_imitation[b, i]
+            out_f[17, b, i] = p_fixed
             out_i[0, b, i], out_i[1, b, i] = ln[i], target[b, i]
             out_i[3, b, i] = in_pairs[i] > 0
             out_i[4, b, i] = target[b, i] != ln[i]
@@ -387,6 +398,28 @@ def _step_py(P, periodic, n_lanes, heads, runs, step, x, v, lane, target, desire
 
 
 _step = _jit(_step_py)
+
+
+def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, lane, target,
+              desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
+              total_sum, keys, causal_noise, threshold, noise, offsets, pos_c, vel_c, acc_c, out_f,
+              out_i, out_r, slots, at, ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
+              imitation, evolutionary, events_vehicle):
+    """Steps first + 1 .. first + len(slots): each written to out_f[slots[k]], out_i[slots[k]] and
+    out_r[k], and added to the summaries' totals (metrics.Totals); returns the contact keys.
+    `at` holds the positions of v, ttc, gap (floats) and kind, events (ints) in the fields."""
+    for k in range(slots.size):
+        f, i = out_f[slots[k]], out_i[slots[k]]
+        keys = _step(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first + k, x, v, lane,
+                     target, desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar,
+                     c_low, c_high, total_sum, keys, causal_noise[k], threshold[k], noise[k],
+                     offsets, pos_c, vel_c, acc_c, f, i, out_r[k])
+        _accumulate(f[at[0]], f[at[1]], f[at[2]], i[at[3]], i[at[4]], ttc_threshold, v_sum,
+                    min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
+    return keys
+
+
+_steps = _jit(_steps_py)
 
 
 class Loop:
@@ -421,43 +454,34 @@ class Loop:
         self.total_sum = copy(state.total_reward_sum, dtype=float)
         self.keys = np.zeros(0, dtype=np.int64)
         self.step_index = state.step
-        self._noise: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _draws(self, step: int) -> tuple[np.ndarray | None, np.ndarray]:
-        """(causal noise, imitation noise) of `step`, made BLOCK steps at a time (as Draws.normal)."""
-        first = (step - 1) // BLOCK * BLOCK + 1
-        if first not in self._noise:
-            steps = np.arange(first, min(first + BLOCK, self.config.n_steps + 1))
-            n = self.x.shape[1]
-            causal_noise = normal_grid(self.seed, self.runs, steps, n, Purpose.CAUSAL_NOISE) \
-                if self.cegt else None
-            self._noise = {first: (causal_noise, normal_grid(self.seed, self.runs, steps, n,
-                                                             Purpose.IMITATION_NOISE))}
-        causal_noise, imitation = self._noise[first]
-        return (None if causal_noise is None else causal_noise[step - first]), \
-            imitation[step - first]
-
-    def step(self, floats: np.ndarray, ints: np.ndarray) -> dict[str, np.ndarray]:
-        """Advance one step, writing its fields (simulate.FLOAT_FIELDS, INT_FIELDS) into
-        `floats` and `ints` (fields, runs, vehicles); returns its per-run row."""
-        c = self.config
-        t = self.step_index
-        causal_noise, imitation = self._draws(t + 1)
+    def advance(self, recorder, count: int) -> None:
+        """Advance `count` steps in one compiled call, recording them through `recorder`."""
+        c, b, n = self.config, *self.x.shape
+        steps = np.arange(self.step_index + 1, self.step_index + count + 1)
+        noise = normal_grid(self.seed, self.runs, steps, n, Purpose.IMITATION_NOISE)
         if self.cegt:
-            a_causal = causal.adjustment(c.causal.cm, causal_noise, self.c_bar)
-            p_imitation = causal.imitation_probability(a_causal, c.causal.alpha, c.causal.beta)
+            causal_noise = normal_grid(self.seed, self.runs, steps, n, Purpose.CAUSAL_NOISE)
+            u = kernels.uniform_grid(self.seed, int(Purpose.STRATEGY), self.runs, steps, n)
+            threshold = causal.imitation_threshold(u, c.causal.alpha, c.causal.beta)
         else:
-            a_causal = np.zeros(self.x.shape)
-            p_imitation = np.full(self.x.shape, c.evolution.p_imitation)
-        rows = np.empty((len(ROW_FIELDS), self.x.shape[0]))
-        self.keys = _step(self.params, self.periodic, self.n_lanes, self.heads, self.runs, t,
-                          self.x, self.v, self.lane, self.target, self.desired, self.elapsed,
-                          self.lane_changes, self.reward, self.cum_reward, self.leader,
-                          self.moments, self.c_bar, self.c_low, self.c_high, self.total_sum,
-                          self.keys, a_causal, p_imitation, imitation, self.offsets, *self.path,
-                          floats, ints, rows)
-        self.step_index = t + 1
-        row = dict(zip(ROW_FIELDS, rows, strict=True))
-        row["colliding_pairs"] = row["colliding_pairs"].astype(np.int64)
-        row["collision_events"] = row["collision_events"].astype(np.int64)
-        return row
+            causal_noise = threshold = np.zeros((count, 1, 1))
+        slots = recorder.reserve(steps)
+        rows = np.empty((count, len(ROW_FIELDS), b))
+        t = recorder.totals
+        self.keys = _steps(self.params, self.periodic, self.n_lanes, self.cegt,
+                           float(c.evolution.p_imitation), self.heads, self.runs, self.step_index,
+                           self.x, self.v, self.lane, self.target, self.desired, self.elapsed,
+                           self.lane_changes, self.reward, self.cum_reward, self.leader,
+                           self.moments, self.c_bar, self.c_low, self.c_high, self.total_sum,
+                           self.keys, causal_noise, threshold, noise, self.offsets, *self.path,
+                           recorder.floats, recorder.ints, rows, slots, recorder.positions,
+                           float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
+                           t.any_below, t.imitation, t.evolutionary, t.events_vehicle)
+        self.step_index += count
+        if self.cegt:  # P_imitation of the kept steps (eq. 17), from their A_causal
+            kept = slots[slots < recorder.scratch_slot]
+            at = recorder.field_index
+            recorder.floats[kept, at["p_imitation"]] = causal.imitation_probability(
+                recorder.floats[kept, at["a_causal"]], c.causal.alpha, c.causal.beta)
+        recorder.commit(steps, slots, [dict(zip(ROW_FIELDS, r, strict=True)) for r in rows])

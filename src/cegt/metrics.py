@@ -71,10 +71,14 @@ class Totals:
             self.imitation += (kind == 1).sum(axis=1)
             self.evolutionary += ((kind == 1) | (kind == 2)).sum(axis=1)
             self.events_vehicle += events
-        self.events_run += row["collision_events"]
-        self.contact += row["colliding_pairs"]
+        self.add_rows(row)
         self.cum_reward = np.array(cum_reward)  # the caller may reuse its buffers
         self.lane_changes = np.array(lane_changes)
+
+    def add_rows(self, row: dict[str, np.ndarray]) -> None:
+        """The per-run part of a step: its collision events and colliding pairs."""
+        self.events_run += row["collision_events"]
+        self.contact += row["colliding_pairs"]
 
     def run_summary(self, dt: float) -> dict[str, np.ndarray]:
         """Per-run metrics over steps 1..T, arrays shaped (runs,)."""

@@ -271,11 +271,16 @@ _INT_AT = {name: k for k, name in enumerate(INT_FIELDS)}
 class Recorder:
     """The kept steps' fields (`kept_steps`) in preallocated blocks, and the summaries' totals.
 
-    A step's fields go to `slot(t)`: (floats, ints) arrays (fields, runs, vehicles) that the
-    compiled step writes directly and `add` fills from a frame dict otherwise. With a `sink`,
+    Storage is (slots, fields, runs, vehicles) for floats and for ints; the last slot is scratch
+    for steps that are not kept. The numpy step hands a frame dict to `add`; the compiled step
+    writes straight into the slots of `reserve` and hands its rows to `commit`. With a `sink`,
     kept steps are handed over in blocks of about `block_rows` rows (vehicle-steps) and dropped,
     so a long run of many vehicles never holds its whole trajectory.
     """
+
+    field_index = _FLOAT_AT
+    positions = np.array([_FLOAT_AT["v"], _FLOAT_AT["ttc"], _FLOAT_AT["gap"], _INT_AT["kind"],
+                          _INT_AT["events"]])  # what metrics.Totals reads, for the compiled step
 
     def __init__(self, config: Config, shape: tuple[int, int], sink: Sink | None = None,
                  block_rows: int | None = None):
@@ -284,31 +289,63 @@ class Recorder:
         self.kept = set(kept.tolist())
         rows = STREAM_BLOCK_ROWS if block_rows is None else block_rows
         size = max(1, rows // max(shape[0] * shape[1], 1)) if sink else max(kept.size, 1)
-        self.floats = np.empty((min(size, max(kept.size, 1)), len(FLOAT_FIELDS), *shape))
-        self.ints = np.empty((self.floats.shape[0], len(INT_FIELDS), *shape), dtype=np.int64)
-        self.scratch = (np.empty((len(FLOAT_FIELDS), *shape)),
-                        np.empty((len(INT_FIELDS), *shape), dtype=np.int64))
+        self.scratch_slot = min(size, max(kept.size, 1))
+        self.floats = np.empty((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
+        self.ints = np.empty((self.scratch_slot + 1, len(INT_FIELDS), *shape), dtype=np.int64)
         self.held: list[int] = []  # steps in the block, in order
         self.rows: list[dict[str, np.ndarray]] = []
         self.totals = metrics.Totals(shape, config.metrics.ttc_threshold)
 
     def slot(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """Where step t's fields are to be written."""
-        if t not in self.kept:
-            return self.scratch
-        k = len(self.held)
+        """Where step t's fields are to be written (by `add`)."""
+        k = len(self.held) if t in self.kept else self.scratch_slot
         return self.floats[k], self.ints[k]
 
-    def add(self, t: int, row: dict[str, np.ndarray], frame: dict[str, np.ndarray] | None = None,
+    def room(self, first: int, most: int) -> int:
+        """How many steps from `first` (at most `most`) fit before the block must be handed over."""
+        free = self.scratch_slot - len(self.held)
+        for count in range(most):
+            if first + count in self.kept:
+                if free == 0:
+                    return max(count, 1)  # (a full block is handed over before this is asked)
+                free -= 1
+        return most
+
+    def reserve(self, steps: np.ndarray) -> np.ndarray:
+        """The slots of `steps` (to be written by the compiled step, then `commit`ted)."""
+        slots = np.full(len(steps), self.scratch_slot, dtype=np.int64)
+        k = len(self.held)
+        for j, t in enumerate(steps.tolist()):
+            if t in self.kept:
+                slots[j] = k
+                k += 1
+        return slots
+
+    def commit(self, steps: np.ndarray, slots: np.ndarray,
+               rows: list[dict[str, np.ndarray]]) -> None:
+        """Steps written to `slots` by the compiled step (which also added them to the totals)."""
+        for row in rows:
+            row["colliding_pairs"] = row["colliding_pairs"].astype(np.int64)
+            row["collision_events"] = row["collision_events"].astype(np.int64)
+            self.totals.add_rows(row)
+        self.totals.steps += len(steps)
+        last = self.floats[slots[-1]], self.ints[slots[-1]]
+        self.totals.cum_reward = np.array(last[0][_FLOAT_AT["cum_reward"]])
+        self.totals.lane_changes = np.array(last[1][_INT_AT["lane_changes"]])
+        self.rows.extend(rows)
+        self.held.extend(t for t in steps.tolist() if t in self.kept)
+        if self.sink is not None and len(self.held) == self.scratch_slot:
+            self._flush()
+
+    def add(self, t: int, row: dict[str, np.ndarray], frame: dict[str, np.ndarray],
             events: np.ndarray | None = None) -> None:
-        """Step t is done: its per-run row, and its fields (if not already written to `slot(t)`)."""
+        """Step t from the numpy step: its per-run row, its fields and new events per vehicle."""
         floats, ints = self.slot(t)
-        if frame is not None:
-            for k, name in enumerate(FLOAT_FIELDS):
-                floats[k] = frame[name]
-            for k, name in enumerate(INT_FIELDS[:-1]):
-                ints[k] = frame[name]
-            ints[-1] = 0 if events is None else events
+        for k, name in enumerate(FLOAT_FIELDS):
+            floats[k] = frame[name]
+        for k, name in enumerate(INT_FIELDS[:-1]):
+            ints[k] = frame[name]
+        ints[-1] = 0 if events is None else events
         if t > 0:
             f, i = _FLOAT_AT, _INT_AT
             self.totals.add(floats[f["v"]], floats[f["ttc"]], floats[f["gap"]], ints[i["kind"]],
@@ -317,7 +354,7 @@ class Recorder:
         self.rows.append(row)
         if t in self.kept:
             self.held.append(t)
-            if self.sink is not None and len(self.held) == self.floats.shape[0]:
+            if self.sink is not None and len(self.held) == self.scratch_slot:
                 self._flush()
 
     def _block(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -388,9 +425,11 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                  _snapshot(state, nb, y, vy, ay, None))
     if fused.supports(config, policy, advance):
         loop = fused.Loop(config, policy, seed, runs, state)
-        for t in range(1, config.n_steps + 1):
-            recorder.add(t, loop.step(*recorder.slot(t)))
-            if on_step is not None:
+        while loop.step_index < config.n_steps:
+            count = recorder.room(loop.step_index + 1,
+                                  min(fused.BLOCK, config.n_steps - loop.step_index))
+            loop.advance(recorder, count)
+            for _ in range(count if on_step is not None else 0):
                 on_step()
         return recorder.result(runs)
     style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)

@@ -121,9 +121,9 @@ def mutate(obs: Observation, config: Config, a_causal: np.ndarray) -> np.ndarray
 
 
 def evolve(obs: Observation, draws: Draws, config: Config, a_causal: np.ndarray,
-           p_imitation: np.ndarray) -> Decision:
-    """Algorithm 1 given A_causal and P_imitation: imitation where R < P_imitation, else mutation."""
-    imitating = draws.uniform(Purpose.STRATEGY) < p_imitation
+           p_imitation: np.ndarray, imitating: np.ndarray) -> Decision:
+    """Algorithm 1 given A_causal, P_imitation and the strategy (R < P_imitation): imitation or
+    mutation."""
     target = np.where(imitating, imitate(obs, config, draws.normal(Purpose.IMITATION_NOISE)),
                       mutate(obs, config, a_causal))
     kind = np.where(imitating, DecisionKind.IMITATION, DecisionKind.MUTATION).astype(np.int8)
@@ -140,4 +140,6 @@ class CEGT:
         c = self.config.causal
         a_causal = causal.adjustment(c.cm, draws.normal(Purpose.CAUSAL_NOISE), obs.c_bar)
         p_imitation = causal.imitation_probability(a_causal, c.alpha, c.beta)
-        return evolve(obs, draws, self.config, a_causal, p_imitation)
+        # R < P_imitation, decided as A_causal > threshold(R) (the same event; see causal).
+        threshold = causal.imitation_threshold(draws.uniform(Purpose.STRATEGY), c.alpha, c.beta)
+        return evolve(obs, draws, self.config, a_causal, p_imitation, a_causal > threshold)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Config
-from ..random import Draws
+from ..random import Draws, Purpose
 from .base import Decision, Observation, register
 from .cegt import evolve
 
@@ -21,4 +21,5 @@ class EGT:
     def decide(self, obs: Observation, draws: Draws) -> Decision:
         a_causal = np.zeros(obs.shape)
         p_imitation = np.full(obs.shape, self.config.evolution.p_imitation)
-        return evolve(obs, draws, self.config, a_causal, p_imitation)
+        imitating = draws.uniform(Purpose.STRATEGY) < p_imitation
+        return evolve(obs, draws, self.config, a_causal, p_imitation, imitating)
