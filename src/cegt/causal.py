@@ -141,7 +141,7 @@ def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     if beta == 0:
         return np.where(u < 0.5, -np.inf, np.inf)
     with np.errstate(divide="ignore"):
-        return alpha + (np.log(u) - np.log1p(-u)) / beta
+        return alpha + np.log(u / (1.0 - u)) / beta
 
 
 def effectiveness(step_reward: np.ndarray, cm: float, c_bar: np.ndarray,

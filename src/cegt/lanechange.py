@@ -53,9 +53,15 @@ def lateral_offset(elapsed: np.ndarray, duration: float, width: np.ndarray | flo
 def steering_angle(vx, ax, vy, ay, wheelbase: float):
     """Front-wheel angle (rad) of a kinematic bicycle following the path: delta = atan(L * kappa).
 
-    kappa = (x' y'' - y' x'') / (x'^2 + y'^2)^(3/2) is the curvature of the planar path.
+    kappa = (x' y'' - y' x'') / (x'^2 + y'^2)^(3/2) is the curvature of the planar path. Driving
+    straight (y' = y'' = 0) kappa and the angle are exactly 0, so only lane changers are computed.
     """
+    vx, ax, vy, ay = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (vx, ax, vy, ay)))
+    out = np.zeros(vx.shape)
+    turning = (vy != 0) | (ay != 0)
+    vx, ax, vy, ay = vx[turning], ax[turning], vy[turning], ay[turning]
     speed2 = vx * vx + vy * vy
     with np.errstate(invalid="ignore", divide="ignore"):
         kappa = np.where(speed2 > 1e-12, (vx * ay - vy * ax) / np.power(speed2, 1.5), 0.0)
-    return np.arctan(wheelbase * kappa)
+    out[turning] = np.arctan(wheelbase * kappa)
+    return out
