@@ -75,6 +75,7 @@ def test_the_section_has_both_cases_and_every_policy(judged):
         assert list(runs.policy.astype(str).unique()) == POLICIES and len(runs) == 2 * 7
         assert "sumo_collisions" in runs.columns
         assert not (judged / "data" / name / "sumo").exists()  # SUMO's own files are not kept
+    assert not list((judged / "data").glob(".*"))
     files = verify(judged)["files"]
     assert {"sumo_collisions.csv", "data/sumo_case1/manifest.json",
             "data/sumo_case2/manifest.json"} <= set(files)
@@ -126,6 +127,7 @@ def test_a_job_killed_inside_sumo_resumes_to_the_same_outputs(judged, tmp_path):
     assert not (out / "data" / "sumo_case2" / "manifest.json").exists()
     assert main(["paper", "--out", str(out), *ARGS]) == 0
     assert {p: p.stat().st_mtime_ns for p in kept} == kept
+    assert not list((out / "data").glob(".*"))  # SUMO's working folder of the killed run is gone
     for path in sorted((judged / "data").glob("sumo_*/*")):
         assert (out / path.relative_to(judged)).read_bytes() == path.read_bytes(), path
     for name in ("sumo_collisions.csv", "reproduction.md"):

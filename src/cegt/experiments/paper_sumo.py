@@ -9,13 +9,15 @@ policies, ours in the engine-only runs of the same seed and run indices (the rep
 
 The results are folders `DIR/data/sumo_<case>/` like every experiment's, resumable the same way.
 SUMO's own files (network, routes, collision output, log) name absolute paths and SUMO's
-timestamps, so they go to a temporary folder: the job's outputs stay the same bytes on every run.
+timestamps, so they go to a working folder `DIR/data/.sumo_<case>.sumo/` that is removed when the
+case ends (or, after a kill, when it is run again): the job's outputs stay the same bytes on every
+run.
 Importing this module never imports SUMO.
 """
 
 from __future__ import annotations
 
-import tempfile
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -94,18 +96,26 @@ def skipped_note(runs_sumo: int) -> str | None:
 # ---------------------------------------------------------------- running
 
 
+def work_folder(folder: Path) -> Path:
+    """Where SUMO's own files of the case saved in `folder` go while it runs (removed after)."""
+    return folder.parent / f".{folder.name}.sumo"
+
+
 def run_sumo_experiment(exp: SumoExperiment, seed: int, folder: Path,
                         progress: Callable[[int], None] | None = None) -> str:
     """Run one case inside SUMO and save its results folder; returns its name (may run in a worker
     process). SUMO's failure is one ExecutorError naming the case."""
     from ..sumo.bridge import Options, simulate_sumo
 
+    files = work_folder(folder)
+    shutil.rmtree(files, ignore_errors=True)  # what a killed run left
     try:
-        with tempfile.TemporaryDirectory(prefix="cegt-sumo-") as files:
-            simulate_sumo(exp.config(seed), exp.policies, folder, Options(ssm=False), progress,
-                          files=Path(files))
+        simulate_sumo(exp.config(seed), exp.policies, folder, Options(ssm=False), progress,
+                      files=files)
     except sumo.SumoError as err:
         raise ExecutorError(f"{exp.what}: {err}") from None
+    finally:
+        shutil.rmtree(files, ignore_errors=True)
     return exp.name
 
 
@@ -117,6 +127,8 @@ def run_all(experiments: list[SumoExperiment], seed: int, data_dir: Path, worker
     SUMO), then load every case."""
     for e in experiments:
         inside(data_dir, e.name)
+        # A job killed after a case's manifest but before its clean-up leaves the working folder.
+        shutil.rmtree(work_folder(data_dir / e.name), ignore_errors=True)
     data_dir.mkdir(parents=True, exist_ok=True)
     todo = pending(experiments, seed, data_dir, on_done)
     in_process = workers <= 1 or len(todo) <= 1
