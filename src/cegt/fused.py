@@ -1,13 +1,14 @@
-"""The compiled step of CEGT and EGT: one call advances every run of a batch by one step.
+"""The compiled step of CEGT and EGT: one call advances every run of a batch by up to BLOCK steps.
 
 `simulate.step` composes numpy functions and the policy's `decide`; each of its few hundred calls
 costs microseconds of dispatch, which at a few vehicles per run is most of the step. Here the same
 step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; SPEC.md 6 for lane-change starts) runs as one
 compiled loop over runs, in the same order of IEEE operations as its numpy twin (sums over vehicles
 follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
-(tests/test_fused.py). Two things stay in numpy, vectorised over the batch: the normal draws
-(log1p and cos) and P_imitation (tanh, eq. 17), because numpy's vectorised transcendental functions
-do not round as libm does.
+(tests/test_fused.py). What needs numpy's transcendental functions, which do not round as libm
+does, is made in numpy for a block of steps beforehand, as it depends on the draws alone: the
+normal draws (log1p and cos) and the imitation thresholds on A_causal (causal.imitation_threshold,
+the form of eq. 17 both paths decide with); the recorded P_imitation (tanh) is made afterwards.
 
 Used for CEGT and EGT when the kernels are on, the motion is the engine's own (not SUMO's) and the
 causal window never wraps within the run; everything else takes `simulate.step`.

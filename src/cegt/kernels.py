@@ -407,7 +407,7 @@ _pairwise_sum = _jit(_pairwise_sum_py)
 
 
 def stream_head(seed: int, purpose: int) -> np.uint64:
-    """The seed-and-purpose part of the hash chain of cegt.random (see _uniform_at)."""
+    """The seed-and-purpose part of the hash chain of cegt.random (see _run_stream)."""
     with np.errstate(over="ignore"):
         return _mix_py(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
 

@@ -34,7 +34,10 @@ class Totals:
     """
 
     def __init__(self, shape: tuple[int, int], ttc_threshold: float):
+        from . import kernels
+
         b, n = shape
+        self.compiled = kernels.enabled()
         self.threshold = ttc_threshold
         self.steps = 0
         self.v_sum = np.zeros((b, n))
@@ -56,8 +59,7 @@ class Totals:
         events per vehicle, cumulative rewards, lane changes, and its per-run rows."""
         from . import kernels
 
-        self.steps += 1
-        if kernels.enabled():
+        if self.compiled:
             kernels.accumulate(v, ttc, gap, kind, events, self.threshold, self.v_sum,
                                self.min_ttc, self.min_gap, self.below, self.any_below,
                                self.imitation, self.evolutionary, self.events_vehicle)
@@ -71,14 +73,18 @@ class Totals:
             self.imitation += (kind == 1).sum(axis=1)
             self.evolutionary += ((kind == 1) | (kind == 2)).sum(axis=1)
             self.events_vehicle += events
-        self.add_rows(row)
+        self.close_steps([row], cum_reward, lane_changes)
+
+    def close_steps(self, rows: list[dict[str, np.ndarray]], cum_reward, lane_changes) -> None:
+        """The per-run part of steps whose per-vehicle part is already added (by `add`, or by the
+        compiled step): their collision events and colliding pairs, and the cumulative rewards and
+        lane changes after the last of them."""
+        for row in rows:
+            self.events_run += row["collision_events"]
+            self.contact += row["colliding_pairs"]
+        self.steps += len(rows)
         self.cum_reward = np.array(cum_reward)  # the caller may reuse its buffers
         self.lane_changes = np.array(lane_changes)
-
-    def add_rows(self, row: dict[str, np.ndarray]) -> None:
-        """The per-run part of a step: its collision events and colliding pairs."""
-        self.events_run += row["collision_events"]
-        self.contact += row["colliding_pairs"]
 
     def run_summary(self, dt: float) -> dict[str, np.ndarray]:
         """Per-run metrics over steps 1..T, arrays shaped (runs,)."""

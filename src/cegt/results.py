@@ -21,7 +21,7 @@ import pandas as pd
 
 from .config import Config, ConfigError, dumps_toml, load_toml
 from .policies.base import DECISION_NAMES
-from .simulate import RING_FIELDS, TRAJECTORY_FIELDS, BatchResult
+from .simulate import RING_FIELDS, TRAJECTORY_FIELDS, BatchResult, field_dtype
 
 TABLES = ("trajectories", "runs", "vehicles", "steps")
 # Columns every reader relies on (README, "Output format"); a table without one of them was not
@@ -119,13 +119,8 @@ def tables(config: Config, policy: str, batch: BatchResult, seed: int,
 def empty_block(config: Config) -> dict[str, np.ndarray]:
     """No kept step: every trajectory field with zero rows, so the table keeps its columns."""
     n = config.vehicles.n_vehicles
-    ints = {"lane", "target_lane", "lane_changes"}
-    out = {}
-    for name in TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ()):
-        dtype = np.int8 if name == "kind" else bool if name in ("in_collision", "changing_lane") \
-            else np.int64 if name in ints else float
-        out[name] = np.zeros((0, 0, n), dtype=dtype)
-    return out
+    return {name: np.zeros((0, 0, n), dtype=field_dtype(name))
+            for name in TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ())}
 
 
 def concat(parts: list[dict[str, pd.DataFrame]]) -> dict[str, pd.DataFrame]:

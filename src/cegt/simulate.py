@@ -264,6 +264,13 @@ FLOAT_FIELDS = ("x", "y", "v", "a", "vy", "ay", "gap", "ttc", "ttc_signed", "rew
 INT_FIELDS = ("lane", "target_lane", "kind", "in_collision", "changing_lane", "lane_changes",
               "events")
 _NARROW = {"kind": np.int8, "in_collision": bool, "changing_lane": bool}
+
+
+def field_dtype(name: str):
+    """The dtype of trajectory field `name` in the tables."""
+    return _NARROW.get(name, np.int64) if name in INT_FIELDS else np.float64
+
+
 _FLOAT_AT = {name: k for k, name in enumerate(FLOAT_FIELDS)}
 _INT_AT = {name: k for k, name in enumerate(INT_FIELDS)}
 
@@ -284,7 +291,7 @@ class Recorder:
 
     def __init__(self, config: Config, shape: tuple[int, int], sink: Sink | None = None,
                  block_rows: int | None = None):
-        self.config, self.sink, self.shape = config, sink, shape
+        self.config, self.sink = config, sink
         kept = kept_steps(config)
         self.kept = set(kept.tolist())
         rows = STREAM_BLOCK_ROWS if block_rows is None else block_rows
@@ -327,15 +334,10 @@ class Recorder:
         for row in rows:
             row["colliding_pairs"] = row["colliding_pairs"].astype(np.int64)
             row["collision_events"] = row["collision_events"].astype(np.int64)
-            self.totals.add_rows(row)
-        self.totals.steps += len(steps)
-        last = self.floats[slots[-1]], self.ints[slots[-1]]
-        self.totals.cum_reward = np.array(last[0][_FLOAT_AT["cum_reward"]])
-        self.totals.lane_changes = np.array(last[1][_INT_AT["lane_changes"]])
+        self.totals.close_steps(rows, self.floats[slots[-1], _FLOAT_AT["cum_reward"]],
+                                self.ints[slots[-1], _INT_AT["lane_changes"]])
         self.rows.extend(rows)
-        self.held.extend(t for t in steps.tolist() if t in self.kept)
-        if self.sink is not None and len(self.held) == self.scratch_slot:
-            self._flush()
+        self._held(steps.tolist())
 
     def add(self, t: int, row: dict[str, np.ndarray], frame: dict[str, np.ndarray],
             events: np.ndarray | None = None) -> None:
@@ -352,15 +354,18 @@ class Recorder:
                             ints[i["events"]], floats[f["cum_reward"]], ints[i["lane_changes"]],
                             row)
         self.rows.append(row)
-        if t in self.kept:
-            self.held.append(t)
-            if self.sink is not None and len(self.held) == self.scratch_slot:
-                self._flush()
+        self._held([t])
+
+    def _held(self, steps: list[int]) -> None:
+        """Steps now written: the kept ones join the block, handed over once it is full."""
+        self.held.extend(t for t in steps if t in self.kept)
+        if self.sink is not None and len(self.held) == self.scratch_slot:
+            self._flush()
 
     def _block(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         k = len(self.held)
         block = {name: self.floats[:k, j] for j, name in enumerate(FLOAT_FIELDS)}
-        block.update({name: self.ints[:k, j].astype(_NARROW.get(name, np.int64))
+        block.update({name: self.ints[:k, j].astype(field_dtype(name))
                       for j, name in enumerate(INT_FIELDS[:-1])})
         steps = np.asarray(self.held, dtype=np.int64)
         self.held = []
@@ -429,8 +434,9 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
             count = recorder.room(loop.step_index + 1,
                                   min(fused.BLOCK, config.n_steps - loop.step_index))
             loop.advance(recorder, count)
-            for _ in range(count if on_step is not None else 0):
-                on_step()
+            if on_step is not None:
+                for _ in range(count):
+                    on_step()
         return recorder.result(runs)
     style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
     for _ in range(config.n_steps):
