@@ -59,6 +59,8 @@ def test_what_the_compiled_step_does_not_cover_takes_the_numpy_step(monkeypatch)
 
 def test_compiled_sums_add_in_numpys_order():
     rng = np.random.default_rng(3)
+    stack, values = kernels.pairwise_scratch()
     for n in [*range(1, 300), 1000, 4097, 12345]:
-        row = rng.normal(0, 1e3, n)
-        assert kernels._pairwise_sum(row, 0, n) == row.sum()
+        row = rng.normal(0, 1e3, n + 5)
+        assert kernels._pairwise_sum(row, 0, n, stack, values) == row[:n].sum()
+        assert kernels._pairwise_sum(row, 5, n, stack, values) == row[5:].sum()

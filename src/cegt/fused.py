@@ -21,7 +21,7 @@ import numpy as np
 from . import causal, kernels, lanechange
 from .config import Config
 from .kernels import _accumulate_compiled as _accumulate
-from .kernels import _best_trial, _jit, _run_stream, _uniform_of
+from .kernels import _jit, _run_stream, _uniform_of
 from .policies.base import DecisionKind, trial_offsets
 from .random import Purpose, normal_grid
 
@@ -53,11 +53,15 @@ def _params(config: Config, n: int) -> np.ndarray:
         lc.time_gap, period, lc.duration - 1e-9], dtype=np.float64)
 
 
-# The per-run helpers of the kernels, inlined into the step (no call, no reference counting).
-_order_by_x = _jit(kernels._order_by_x_py, inline="always")
-_entries = _jit(kernels._entries_py, inline="always")
-_link = _jit(kernels._link_py, inline="always")
-_vicinity = _jit(kernels._vicinity_py, inline="always")
+# The per-run helpers of the step. numba counts references to each array a compiled function is
+# handed, with an atomic increment and decrement, and at four vehicles a run that counting took a
+# third of the step; helpers that allocate nothing are compiled without numba's runtime
+# (`_nrt=False`), which counts nothing.
+_insertion = _jit(kernels._insertion_order_py, _nrt=False)
+_entries = _jit(kernels._entries_py, _nrt=False)
+_link = _jit(kernels._link_py, _nrt=False)
+_vicinity = _jit(kernels._vicinity_py, _nrt=False)
+_best_trial = _jit(kernels._best_trial_py, _nrt=False)
 _pairwise_sum = kernels._pairwise_sum
 
 
@@ -87,7 +91,17 @@ def _horner_py(coef, t):
     return c0
 
 
-_horner = _jit(_horner_py, inline="always")
+_horner = _jit(_horner_py, _nrt=False)
+
+
+def _grown(a, size):
+    """a copied into a longer array of at least `size` elements."""
+    out = np.empty(max(size, 2 * a.size), dtype=a.dtype)
+    out[:a.size] = a
+    return out
+
+
+_grown = _jit(_grown)
 
 
 def _segment(e_lane, order, count, lane):
@@ -109,7 +123,7 @@ def _segment(e_lane, order, count, lane):
     return start, lo
 
 
-_segment = _jit(_segment)
+_segment = _jit(_segment, _nrt=False)
 
 
 def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, lane, target,
@@ -157,27 +171,29 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
     rw = np.empty(n)
     infl = np.empty(n)
     score = np.empty(offsets.size)
-    pair_f = np.empty(4 * n + 4, dtype=np.int64)
-    pair_l = np.empty(4 * n + 4, dtype=np.int64)
     new_keys = np.empty(64, dtype=np.int64)
+    stack, values = np.empty((3, 64), dtype=np.int64), np.empty(64)  # kernels.pairwise_scratch
+    vb = np.empty(n)  # this run's rows, copied (a view per run would be reference-counted)
+    tgt = np.empty(n, dtype=np.int64)
+    rew = np.empty(n)
     n_keys = 0
     for b in range(b_runs):
         s_coop = _run_stream(heads[0], runs[b], step + 1)
         s_strategy = _run_stream(heads[1], runs[b], step + 1)
         s_lane = _run_stream(heads[2], runs[b], step + 1)
-        xb, vb = x[b], v[b]
         # 1. Kinematics (eq. 1), the pass-through net, lane changes and lateral motion (eq. 28).
         has_leader = False
         for i in range(n):
-            x_new[i] = xb[i] + vb[i] * dt
+            vb[i], tgt[i], rew[i] = v[b, i], target[b, i], reward[b, i]
+            x_new[i] = x[b, i] + vb[i] * dt
             has_leader = has_leader or leader[b, i] >= 0
         if has_leader:
             if periodic:
                 for i in range(n):
                     j = leader[b, i]
                     if j >= 0:
-                        d = _wrap(xb[j], period) - _wrap(xb[i], period)
-                        lap[i] = xb[j] - xb[i] - (d + period if d < 0 else d)
+                        d = _wrap(x[b, j], period) - _wrap(x[b, i], period)
+                        lap[i] = x[b, j] - x[b, i] - (d + period if d < 0 else d)
                     else:
                         lap[i] = 0.0
             for _ in range(n):
@@ -200,8 +216,11 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             elapsed[b, i] = np.nan if (done or not changing) else el
             s[i] = _wrap(x_new[i], period) if periodic else x_new[i]
         # 2. Neighbours (one sort) and the decision (Algorithm 1).
-        _order_by_x(s, by_s)  # one stable sort by road position serves the whole step
-        count = _entries(by_s, s, ln, target[b], starts, e_veh, e_lane, e_x, order)
+        if n <= 32:  # one stable sort by road position serves the whole step (kernels._order_by_x)
+            _insertion(s, by_s)
+        else:
+            by_s[:] = np.argsort(s, kind="mergesort")
+        count = _entries(by_s, s, ln, tgt, starts, e_veh, e_lane, e_x, order)
         _link(order, count, e_veh, e_lane, e_x, ln, length, periodic, period, ldr, flw, gap,
               gap_b)
         any_imitating = False
@@ -216,8 +235,8 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
                 imitates[i] = _uniform_of(s_strategy, i, 0) < p_fixed
             any_imitating = any_imitating or imitates[i]
         if any_imitating:
-            _vicinity(s, by_s, reward[b], vicinity, period, best_j)
-        v_sum = _pairwise_sum(vb, 0, n)
+            _vicinity(s, by_s, rew, vicinity, period, best_j)
+        v_sum = _pairwise_sum(vb, 0, n, stack, values)
         for i in range(n):
             if imitates[i]:
                 tv = vb[best_j[i]] + sigma * noise[b, i]
@@ -241,52 +260,46 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             out_f[1, b, i] = ln[i] * width + (_horner(pos_c, tau) * move if active else 0.0)
             out_f[4, b, i] = _horner(vel_c, tau) * move if active else 0.0
             out_f[5, b, i] = _horner(acc_c, tau) * move if active else 0.0
-        n_pairs = 0
-        for k in range(1, n):
-            close_any = False
-            for p in range(n if periodic else n - k):
-                q = p + k - n if p + k >= n else p + k
-                i, j = by_s[p], by_s[q]
-                dx = s[j] - s[i] + (period if p + k >= n else 0.0) if periodic else s[j] - s[i]
-                if dx < d_safe:
-                    close_any = True
-                    if abs(out_f[1, b, j] - out_f[1, b, i]) < lateral_threshold:
-                        if n_pairs == pair_f.size:
-                            pair_f = np.concatenate((pair_f, np.empty_like(pair_f)))
-                            pair_l = np.concatenate((pair_l, np.empty_like(pair_l)))
-                        pair_f[n_pairs] = i
-                        pair_l[n_pairs] = j
-                        n_pairs += 1
-            if not close_any:
-                break
         for i in range(n):
             slowed[i] = v_new[i]
             in_pairs[i] = 0
             out_i[6, b, i] = 0
-        fresh = 0
-        for m in range(n_pairs):
-            f, lead = pair_f[m], pair_l[m]
-            vf, vl = v_new[f], v_new[lead]
-            slow_f = (vf if vf < vl else vl) * slowdown
-            slowed[f] = slowed[f] if slowed[f] < slow_f else slow_f
-            slow_l = vl * slowdown
-            slowed[lead] = slowed[lead] if slowed[lead] < slow_l else slow_l
-            in_pairs[f] += 1
-            in_pairs[lead] += 1
-            key = (b * n + min(f, lead)) * n + max(f, lead)
-            at = np.searchsorted(keys, key)
-            if not (at < keys.size and keys[at] == key):
-                fresh += 1
-                out_i[6, b, f] += 1
-                out_i[6, b, lead] += 1
-            if n_keys == new_keys.size:
-                new_keys = np.concatenate((new_keys, np.empty_like(new_keys)))
-            new_keys[n_keys] = key
-            n_keys += 1
+        n_pairs, fresh = 0, 0
+        for k in range(1, n):  # pass k: each vehicle and the k-th next in x order
+            if n_keys + n > new_keys.size:  # room for this pass's pairs
+                new_keys = _grown(new_keys, n_keys + n)
+            close_any = False
+            for p in range(n if periodic else n - k):
+                q = p + k - n if p + k >= n else p + k
+                f, lead = by_s[p], by_s[q]
+                dx = (s[lead] - s[f] + (period if p + k >= n else 0.0) if periodic
+                      else s[lead] - s[f])
+                if dx < d_safe:
+                    close_any = True
+                    if abs(out_f[1, b, lead] - out_f[1, b, f]) < lateral_threshold:
+                        # A colliding pair (eq. 32): both slow down, the follower to the slower.
+                        vf, vl = v_new[f], v_new[lead]
+                        slow_f = (vf if vf < vl else vl) * slowdown
+                        slowed[f] = slowed[f] if slowed[f] < slow_f else slow_f
+                        slow_l = vl * slowdown
+                        slowed[lead] = slowed[lead] if slowed[lead] < slow_l else slow_l
+                        in_pairs[f] += 1
+                        in_pairs[lead] += 1
+                        key = (b * n + min(f, lead)) * n + max(f, lead)
+                        at = np.searchsorted(keys, key)
+                        if not (at < keys.size and keys[at] == key):  # a new contact event
+                            fresh += 1
+                            out_i[6, b, f] += 1
+                            out_i[6, b, lead] += 1
+                        new_keys[n_keys] = key
+                        n_keys += 1
+                        n_pairs += 1
+            if not close_any:
+                break
         for i in range(n):
             v_new[i] = slowed[i] if slowed[i] > v_min else v_min
         # 5. The realised step reward (eq. 10-15) and the causal module (eq. 3-9).
-        v_avg = _pairwise_sum(v_new, 0, n) / nf
+        v_avg = _pairwise_sum(v_new, 0, n, stack, values) / nf
         for i in range(n):
             vl = v_new[ldr[i]] if ldr[i] >= 0 else 0.0
             ahead = gap[i] + (vl - v_new[i]) * horizon
@@ -332,8 +345,8 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
                 if mom[2, b, i] > floor_p and mom[3, b, i] > floor_r:
                     corr = _clip(mom[4, b, i] / np.sqrt(mom[2, b, i] * mom[3, b, i]), -1.0, 1.0)
             infl[i] = w_c * corr
-        c_bar_b = _pairwise_sum(infl, 0, n) / nf
-        total = _pairwise_sum(rw, 0, n)
+        c_bar_b = _pairwise_sum(infl, 0, n, stack, values) / nf
+        total = _pairwise_sum(rw, 0, n, stack, values)
         mean_before = total_sum[b] / max(step, 1) if step > 0 else 0.0
         numerator = total / nf * (cm + c_bar_b)
         e_causal = numerator / mean_before if mean_before != 0 else 0.0
@@ -391,7 +404,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             out_i[3, b, i] = in_pairs[i] > 0
             out_i[4, b, i] = target[b, i] != ln[i]
             out_i[5, b, i] = lane_changes[b, i]
-            xb[i], vb[i] = x_new[i], v_new[i]
+            x[b, i], v[b, i] = x_new[i], v_new[i]
             lane[b, i] = ln[i]
             reward[b, i] = rw[i]
             leader[b, i] = ldr[i]

@@ -93,11 +93,15 @@ def mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base
 def _order_by_x_py(x, order):
     """order = the indices of x sorted stably (ties in index order), as np.argsort(kind="stable").
     Insertion sort for a small fleet (no allocation), a merge sort otherwise."""
-    n = x.size
-    if n > 32:
+    if x.size > 32:
         order[:] = np.argsort(x, kind="mergesort")
-        return
-    for p in range(n):
+    else:
+        _insertion_order(x, order)
+
+
+def _insertion_order_py(x, order):
+    """_order_by_x by insertion: stable, no allocation."""
+    for p in range(x.size):
         q = p
         while q > 0 and x[order[q - 1]] > x[p]:
             order[q] = order[q - 1]
@@ -105,6 +109,7 @@ def _order_by_x_py(x, order):
         order[q] = p
 
 
+_insertion_order = _jit(_insertion_order_py, inline="always")
 _order_by_x = _jit(_order_by_x_py)
 
 
@@ -368,16 +373,14 @@ def _leaf_sum_py(a, lo, n):
 _leaf_sum = _jit(_leaf_sum_py, inline="always")
 
 
-def _pairwise_sum_py(a, lo, n):
+def _pairwise_sum_py(a, lo, n, stack, values):
     """a[lo:lo + n].sum() exactly as numpy adds a contiguous row: above 128 values numpy adds the
     sums of two halves (the first a multiple of 8 long), recursively. The recursion is unrolled
-    onto a stack here (numba cannot cache a recursive function)."""
+    onto a stack here (numba cannot cache a recursive function), kept in the caller's scratch
+    (`pairwise_scratch`), so that nothing is allocated."""
     if n <= 128:
         return _leaf_sum(a, lo, n)
-    starts = np.empty(64, dtype=np.int64)
-    sizes = np.empty(64, dtype=np.int64)
-    stage = np.empty(64, dtype=np.int64)
-    values = np.empty(64)
+    starts, sizes, stage = stack[0], stack[1], stack[2]
     top, held = 0, 0
     starts[0], sizes[0], stage[0] = lo, n, 0
     while top >= 0:
@@ -403,7 +406,12 @@ def _pairwise_sum_py(a, lo, n):
     return values[0]
 
 
-_pairwise_sum = _jit(_pairwise_sum_py)
+_pairwise_sum = _jit(_pairwise_sum_py, _nrt=False)
+
+
+def pairwise_scratch() -> tuple[np.ndarray, np.ndarray]:
+    """The stack and partial sums _pairwise_sum works in (depth 64: any row that fits memory)."""
+    return np.empty((3, 64), dtype=np.int64), np.empty(64)
 
 
 def stream_head(seed: int, purpose: int) -> np.uint64:
