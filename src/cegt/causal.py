@@ -128,7 +128,12 @@ def adjustment(cm: float, noise: np.ndarray, c_bar_previous: np.ndarray) -> np.n
 
 def imitation_probability(a_causal: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     """P_imitation = 1 / (1 + exp(-beta (A_causal - alpha))) (eq. 17); P_mutation = 1 - P (eq. 18)."""
-    return 0.5 * (1.0 + np.tanh(0.5 * beta * (a_causal - alpha)))
+    out = np.subtract(a_causal, alpha)  # 0.5 (1 + tanh(0.5 beta (A - alpha))), in place
+    out *= 0.5 * beta
+    np.tanh(out, out=out)
+    out += 1.0
+    out *= 0.5
+    return out
 
 
 def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
@@ -140,8 +145,12 @@ def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     """
     if beta == 0:
         return np.where(u < 0.5, -np.inf, np.inf)
+    out = np.subtract(1.0, u)  # alpha + log(u / (1 - u)) / beta, in place (no temporaries)
     with np.errstate(divide="ignore"):
-        return alpha + np.log(u / (1.0 - u)) / beta
+        np.log(np.divide(u, out, out=out), out=out)
+    out /= beta
+    out += alpha
+    return out
 
 
 def effectiveness(step_reward: np.ndarray, cm: float, c_bar: np.ndarray,

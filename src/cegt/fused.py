@@ -7,8 +7,9 @@ compiled loop over runs, in the same order of IEEE operations as its numpy twin 
 follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
 (tests/test_fused.py). What needs numpy's transcendental functions, which do not round as libm
 does, is made in numpy for a block of steps beforehand, as it depends on the draws alone: the
-normal draws (log1p and cos) and the imitation thresholds on A_causal (causal.imitation_threshold,
-the form of eq. 17 both paths decide with); the recorded P_imitation (tanh) is made afterwards.
+log1p of the normal draws (random.log_grid; the step completes a draw with sqrt and libm's cos
+where it is used) and the imitation thresholds on A_causal (causal.imitation_threshold, the form of
+eq. 17 both paths decide with); the recorded P_imitation (tanh) is made afterwards.
 
 Used for CEGT and EGT when the kernels are on, the motion is the engine's own (not SUMO's) and the
 causal window never wraps within the run; everything else takes `simulate.step`.
@@ -23,7 +24,7 @@ from .config import Config
 from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of
 from .policies.base import DecisionKind, trial_offsets
-from .random import Purpose, normal_grid
+from .random import Purpose, log_grid
 
 ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
@@ -72,6 +73,14 @@ def _wrap_py(x, period):
 
 
 _wrap = _jit(_wrap_py, inline="always")
+
+
+def _normal_py(log_u1, stream, vehicle):
+    """random.box_muller of one vehicle from log(1 - u1) (random.log_grid) and its second uniform."""
+    return np.sqrt(-2.0 * log_u1) * np.cos(2.0 * np.pi * _uniform_of(stream, vehicle, 1))
+
+
+_normal = _jit(_normal_py, inline="always")
 
 
 def _clip_py(value, low, high):
@@ -128,15 +137,16 @@ _segment = _jit(_segment, _nrt=False)
 
 def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, lane, target,
              desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
-             total_sum, keys, causal_noise, threshold, noise, offsets, pos_c, vel_c, acc_c, out_f,
+             total_sum, keys, causal_log, threshold, noise_log, offsets, pos_c, vel_c, acc_c, out_f,
              out_i, out_r):
     """One step of every run, in place on the state arrays; returns this step's contact keys.
 
     Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
     recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS; P_imitation of CEGT is left to the caller)
-    and per-run rows (ROW_FIELDS). CEGT (`is_cegt`): A_causal = cm * causal_noise + C_bar(t - 1)
-    (eq. 16) and imitation where A_causal > threshold (causal.imitation_threshold); EGT:
-    A_causal = 0 and imitation where R < p_fixed.
+    and per-run rows (ROW_FIELDS). CEGT (`is_cegt`): A_causal = cm * N + C_bar(t - 1) (eq. 16),
+    N the causal-noise normal completed from `causal_log`, and imitation where A_causal > threshold
+    (causal.imitation_threshold); EGT: A_causal = 0 and imitation where R < p_fixed. The
+    imitation noise is completed from `noise_log` for the imitators alone.
     """
     (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
      sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
@@ -181,6 +191,8 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
         s_coop = _run_stream(heads[0], runs[b], step + 1)
         s_strategy = _run_stream(heads[1], runs[b], step + 1)
         s_lane = _run_stream(heads[2], runs[b], step + 1)
+        s_noise = _run_stream(heads[3], runs[b], step + 1)
+        s_causal = _run_stream(heads[4], runs[b], step + 1)
         # 1. Kinematics (eq. 1), the pass-through net, lane changes and lateral motion (eq. 28).
         has_leader = False
         for i in range(n):
@@ -228,18 +240,18 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             u = _uniform_of(s_coop, i, 0)
             coop[i] = coop_scale * (neg_lam * (c_low[b] + (c_high[b] - c_low[b]) * u))
             if is_cegt:
-                a_c[i] = cm * causal_noise[b, i] + c_bar[b]
+                a_c[i] = cm * _normal(causal_log[b, i], s_causal, i) + c_bar[b]
                 imitates[i] = a_c[i] > threshold[b, i]
             else:
                 a_c[i] = 0.0
                 imitates[i] = _uniform_of(s_strategy, i, 0) < p_fixed
             any_imitating = any_imitating or imitates[i]
         if any_imitating:
-            _vicinity(s, by_s, rew, vicinity, period, best_j)
+            _vicinity(s, by_s, rew, vicinity, period, imitates, best_j)
         v_sum = _pairwise_sum(vb, 0, n, stack, values)
         for i in range(n):
             if imitates[i]:
-                tv = vb[best_j[i]] + sigma * noise[b, i]
+                tv = vb[best_j[i]] + sigma * _normal(noise_log[b, i], s_noise, i)
                 out_i[2, b, i] = IMITATION
             else:
                 vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
@@ -416,7 +428,7 @@ _step = _jit(_step_py)
 
 def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, lane, target,
               desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
-              total_sum, keys, causal_noise, threshold, noise, offsets, pos_c, vel_c, acc_c, out_f,
+              total_sum, keys, causal_log, threshold, noise_log, offsets, pos_c, vel_c, acc_c, out_f,
               out_i, out_r, slots, at, ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
               imitation, evolutionary, events_vehicle):
     """Steps first + 1 .. first + len(slots): each written to out_f[slots[k]], out_i[slots[k]] and
@@ -426,7 +438,7 @@ def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, 
         f, i = out_f[slots[k]], out_i[slots[k]]
         keys = _step(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first + k, x, v, lane,
                      target, desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar,
-                     c_low, c_high, total_sum, keys, causal_noise[k], threshold[k], noise[k],
+                     c_low, c_high, total_sum, keys, causal_log[k], threshold[k], noise_log[k],
                      offsets, pos_c, vel_c, acc_c, f, i, out_r[k])
         _accumulate(f[at[0]], f[at[1]], f[at[2]], i[at[3]], i[at[4]], ttc_threshold, v_sum,
                     min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
@@ -447,7 +459,8 @@ class Loop:
         self.periodic = int(config.road.periodic)
         self.n_lanes = int(config.road.n_lanes)
         self.heads = np.array([kernels.stream_head(seed, p) for p in
-                               (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE)])
+                               (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE,
+                                Purpose.IMITATION_NOISE, Purpose.CAUSAL_NOISE)])
         ev = config.evolution
         self.offsets = np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step))
         self.path = tuple(np.ascontiguousarray(c) for c in
@@ -473,13 +486,13 @@ class Loop:
         """Advance `count` steps in one compiled call, recording them through `recorder`."""
         c, b, n = self.config, *self.x.shape
         steps = np.arange(self.step_index + 1, self.step_index + count + 1)
-        noise = normal_grid(self.seed, self.runs, steps, n, Purpose.IMITATION_NOISE)
+        noise_log = log_grid(self.seed, self.runs, steps, n, Purpose.IMITATION_NOISE)
         if self.cegt:
-            causal_noise = normal_grid(self.seed, self.runs, steps, n, Purpose.CAUSAL_NOISE)
+            causal_log = log_grid(self.seed, self.runs, steps, n, Purpose.CAUSAL_NOISE)
             u = kernels.uniform_grid(self.seed, int(Purpose.STRATEGY), self.runs, steps, n)
             threshold = causal.imitation_threshold(u, c.causal.alpha, c.causal.beta)
         else:
-            causal_noise = threshold = np.zeros((count, 1, 1))
+            causal_log = threshold = np.zeros((count, 1, 1))
         slots = recorder.reserve(steps)
         rows = np.empty((count, len(ROW_FIELDS), b))
         t = recorder.totals
@@ -488,7 +501,7 @@ class Loop:
                            self.x, self.v, self.lane, self.target, self.desired, self.elapsed,
                            self.lane_changes, self.reward, self.cum_reward, self.leader,
                            self.moments, self.c_bar, self.c_low, self.c_high, self.total_sum,
-                           self.keys, causal_noise, threshold, noise, self.offsets, *self.path,
+                           self.keys, causal_log, threshold, noise_log, self.offsets, *self.path,
                            recorder.floats, recorder.ints, rows, slots, recorder.positions,
                            float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
                            t.any_below, t.imitation, t.evolutionary, t.events_vehicle)

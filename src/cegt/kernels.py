@@ -272,7 +272,7 @@ def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
     return out[0] if one else out
 
 
-def _vicinity_py(s, by_s, reward, radius, period, out):
+def _vicinity_py(s, by_s, reward, radius, period, wanted, out):
     """One run of policies.cegt.best_in_vicinity as a loop: the highest reward within `radius`,
     itself then the lowest index on ties. j is within reach of i if s_j - s_i or s_i - s_j, plus
     `period` where negative (inf on an open road: nothing wraps), is at most `radius`.
@@ -280,10 +280,13 @@ def _vicinity_py(s, by_s, reward, radius, period, out):
     A small fleet compares all pairs without branching; a larger one walks outward in sorted
     order (`by_s`, stable) round the cycle of road positions and stops at the first vehicle out of
     reach: O(N k). Both give the same answer (the walk meets distances in increasing order).
+    Only the vehicles `wanted` (the imitators) are searched for; out[i] is left alone for the rest.
     """
     n = s.size
     if n <= 16:
         for i in range(n):
+            if not wanted[i]:
+                continue
             best_r = reward[i]
             best_j = -1
             for j in range(n):
@@ -298,6 +301,8 @@ def _vicinity_py(s, by_s, reward, radius, period, out):
         return
     for p in range(n):
         i = by_s[p]
+        if not wanted[i]:
+            continue
         best_r = reward[i]
         best_j = i
         own = True
@@ -326,9 +331,10 @@ def _best_in_vicinity(s, reward, radius, period):
     b_runs, n = s.shape
     out = np.empty((b_runs, n), dtype=np.int64)
     by_s = np.empty(n, dtype=np.int64)
+    wanted = np.ones(n, dtype=np.bool_)
     for b in range(b_runs):
         _order_by_x(s[b], by_s)
-        _vicinity(s[b], by_s, reward[b], radius, period, out[b])
+        _vicinity(s[b], by_s, reward[b], radius, period, wanted, out[b])
     return out
 
 

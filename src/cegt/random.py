@@ -65,16 +65,18 @@ def normal(seed, run, step, vehicle, purpose) -> np.ndarray:
                       uniform(seed, run, step, vehicle, purpose, 1))
 
 
-def normal_grid(seed: int, runs: np.ndarray, steps: np.ndarray, n_vehicles: int,
-                purpose: Purpose) -> np.ndarray:
-    """`normal` on the (steps, runs, vehicles) grid, the uniforms compiled when the kernels are on."""
+def log_grid(seed: int, runs: np.ndarray, steps: np.ndarray, n_vehicles: int,
+             purpose: Purpose) -> np.ndarray:
+    """log(1 - u1) of `normal`'s first uniform on the (steps, runs, vehicles) grid, by numpy's log1p.
+
+    This is the one part of a normal draw the compiled step cannot make itself: numpy's vectorised
+    log1p does not round as libm's does. The rest is correctly rounded (sqrt, products) or libm's
+    in both (cos), so the step completes the draw where it needs it:
+    normal = sqrt(-2 log_grid) cos(2 pi u2), as box_muller."""
     from . import kernels
 
-    if kernels.enabled() and seed >= 0 and np.all(steps >= 0):
-        return box_muller(kernels.uniform_grid(seed, int(purpose), runs, steps, n_vehicles, 0),
-                          kernels.uniform_grid(seed, int(purpose), runs, steps, n_vehicles, 1))
-    return normal(seed, np.asarray(runs)[None, :, None], np.asarray(steps)[:, None, None],
-                  np.arange(n_vehicles)[None, None, :], purpose)
+    u1 = kernels.uniform_grid(seed, int(purpose), runs, steps, n_vehicles, 0)
+    return np.log1p(np.negative(u1, out=u1), out=u1)
 
 
 class Draws:

@@ -365,7 +365,7 @@ class Recorder:
     def _block(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         k = len(self.held)
         block = {name: self.floats[:k, j] for j, name in enumerate(FLOAT_FIELDS)}
-        block.update({name: self.ints[:k, j].astype(field_dtype(name))
+        block.update({name: self.ints[:k, j].astype(field_dtype(name), copy=False)
                       for j, name in enumerate(INT_FIELDS[:-1])})
         steps = np.asarray(self.held, dtype=np.int64)
         self.held = []
