@@ -61,7 +61,12 @@ def initial_placement(config: Config, seed: int, run: int):
     if veh.placement == "density":
         mean_gap = 1000.0 / veh.density - veh.length
         mid = 0.5 * (veh.gap_low + veh.gap_high)
-        gap = [g * (mean_gap / mid) if mid > 0 else mean_gap for g in gap]
+        if mid > 0 and math.isfinite(mean_gap / mid):
+            gap = [g * (mean_gap / mid) for g in gap]
+        elif mid > 0:  # a subnormal range: the scale overflows
+            gap = [g / mid * mean_gap for g in gap]
+        else:
+            gap = [mean_gap for _ in gap]
         lanes = [i % road.n_lanes for i in range(n)]
     elif veh.initial_lanes:
         lanes = list(veh.initial_lanes)

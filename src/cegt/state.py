@@ -61,7 +61,13 @@ def _placement(config: Config, seed: int, runs: np.ndarray):
         # Gaps as the paper draws them, rescaled so that the mean spacing is 1000 / density.
         mean_gap = 1000.0 / veh.density - veh.length
         mid = 0.5 * (veh.gap_low + veh.gap_high)
-        gap = gap * (mean_gap / mid) if mid > 0 else np.full_like(gap, mean_gap)
+        scale = mean_gap / mid if mid > 0 else np.nan
+        if mid > 0 and np.isfinite(scale):
+            gap = gap * scale
+        elif mid > 0:  # a range so narrow (subnormal) that the scale overflows
+            gap = gap / mid * mean_gap
+        else:
+            gap = np.full_like(gap, mean_gap)
         lanes = np.broadcast_to(np.arange(n) % road.n_lanes, (b, n))
     elif veh.initial_lanes:
         lanes = np.broadcast_to(np.asarray(veh.initial_lanes), (b, n))
