@@ -146,9 +146,9 @@ def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     if beta == 0:
         return np.where(u < 0.5, -np.inf, np.inf)
     out = np.subtract(1.0, u)  # alpha + log(u / (1 - u)) / beta, in place (no temporaries)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):  # +-inf: always or never imitate
         np.log(np.divide(u, out, out=out), out=out)
-    out /= beta
+        out /= beta
     out += alpha
     return out
 

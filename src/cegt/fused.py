@@ -135,27 +135,8 @@ def _segment(e_lane, order, count, lane):
 _segment = _jit(_segment, _nrt=False)
 
 
-def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, lane, target,
-             desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
-             total_sum, keys, causal_log, threshold, noise_log, offsets, pos_c, vel_c, acc_c, out_f,
-             out_i, out_r):
-    """One step of every run, in place on the state arrays; returns this step's contact keys.
-
-    Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
-    recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS; P_imitation of CEGT is left to the caller)
-    and per-run rows (ROW_FIELDS). CEGT (`is_cegt`): A_causal = cm * N + C_bar(t - 1) (eq. 16),
-    N the causal-noise normal completed from `causal_log`, and imitation where A_causal > threshold
-    (causal.imitation_threshold); EGT: A_causal = 0 and imitation where R < p_fixed. The
-    imitation noise is completed from `noise_log` for the imitators alone.
-    """
-    (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
-     sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
-     slowdown, w_c, cm, lc_probability, lc_time_gap, period, done_at) = (
-        P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
-        P[14], P[15], P[16], P[17], P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25])
-    b_runs, n = x.shape
-    nf = float(n)
-    count_after = step + 1
+def _scratch_py(n, n_lanes, n_trials):
+    """The working arrays of _step for runs of n vehicles (made once per block of steps)."""
     x_new = np.empty(n)
     s = np.empty(n)
     cap = np.empty(n)
@@ -180,12 +161,44 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
     in_pairs = np.zeros(n, dtype=np.int64)
     rw = np.empty(n)
     infl = np.empty(n)
-    score = np.empty(offsets.size)
+    score = np.empty(n_trials)
     new_keys = np.empty(64, dtype=np.int64)
     stack, values = np.empty((3, 64), dtype=np.int64), np.empty(64)  # kernels.pairwise_scratch
     vb = np.empty(n)  # this run's rows, copied (a view per run would be reference-counted)
     tgt = np.empty(n, dtype=np.int64)
     rew = np.empty(n)
+    return (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts,
+            a_c, imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, new_keys, stack,
+            values, vb, tgt, rew)
+
+
+_scratch = _jit(_scratch_py)
+
+
+def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, lane, target,
+             desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
+             total_sum, keys, causal_log, threshold, noise_log, offsets, pos_c, vel_c, acc_c, out_f,
+             out_i, out_r, scratch):
+    """One step of every run, in place on the state arrays; returns this step's contact keys.
+
+    Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
+    recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS; P_imitation of CEGT is left to the caller)
+    and per-run rows (ROW_FIELDS); `scratch` is _scratch's working space. CEGT (`is_cegt`): A_causal = cm * N + C_bar(t - 1) (eq. 16),
+    N the causal-noise normal completed from `causal_log`, and imitation where A_causal > threshold
+    (causal.imitation_threshold); EGT: A_causal = 0 and imitation where R < p_fixed. The
+    imitation noise is completed from `noise_log` for the imitators alone.
+    """
+    (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
+     sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
+     slowdown, w_c, cm, lc_probability, lc_time_gap, period, done_at) = (
+        P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
+        P[14], P[15], P[16], P[17], P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25])
+    b_runs, n = x.shape
+    nf = float(n)
+    count_after = step + 1
+    (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts, a_c,
+     imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, new_keys, stack, values, vb,
+     tgt, rew) = scratch
     n_keys = 0
     for b in range(b_runs):
         s_coop = _run_stream(heads[0], runs[b], step + 1)
@@ -434,12 +447,13 @@ def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, 
     """Steps first + 1 .. first + len(slots): each written to out_f[slots[k]], out_i[slots[k]] and
     out_r[k], and added to the summaries' totals (metrics.Totals); returns the contact keys.
     `at` holds the positions of v, ttc, gap (floats) and kind, events (ints) in the fields."""
+    scratch = _scratch(x.shape[1], n_lanes, offsets.size)
     for k in range(slots.size):
         f, i = out_f[slots[k]], out_i[slots[k]]
         keys = _step(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first + k, x, v, lane,
                      target, desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar,
                      c_low, c_high, total_sum, keys, causal_log[k], threshold[k], noise_log[k],
-                     offsets, pos_c, vel_c, acc_c, f, i, out_r[k])
+                     offsets, pos_c, vel_c, acc_c, f, i, out_r[k], scratch)
         _accumulate(f[at[0]], f[at[1]], f[at[2]], i[at[3]], i[at[4]], ttc_threshold, v_sum,
                     min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
     return keys
@@ -511,4 +525,4 @@ class Loop:
             at = recorder.field_index
             recorder.floats[kept, at["p_imitation"]] = causal.imitation_probability(
                 recorder.floats[kept, at["a_causal"]], c.causal.alpha, c.causal.beta)
-        recorder.commit(steps, slots, [dict(zip(ROW_FIELDS, r, strict=True)) for r in rows])
+        recorder.commit(steps, slots, dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True)))

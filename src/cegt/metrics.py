@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+ROW_COUNTS = ("collision_events", "colliding_pairs")  # the integer per-step fields
+
 
 def ttc(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) -> np.ndarray:
     """TTC = gap / (v_f - v_l) when the follower is faster, inf otherwise (eq. 30); 0 in contact."""
@@ -73,16 +75,15 @@ class Totals:
             self.imitation += (kind == 1).sum(axis=1)
             self.evolutionary += ((kind == 1) | (kind == 2)).sum(axis=1)
             self.events_vehicle += events
-        self.close_steps([row], cum_reward, lane_changes)
+        self.close_steps({k: np.asarray(row[k])[None] for k in ROW_COUNTS}, cum_reward, lane_changes)
 
-    def close_steps(self, rows: list[dict[str, np.ndarray]], cum_reward, lane_changes) -> None:
+    def close_steps(self, rows: dict[str, np.ndarray], cum_reward, lane_changes) -> None:
         """The per-run part of steps whose per-vehicle part is already added (by `add`, or by the
-        compiled step): their collision events and colliding pairs, and the cumulative rewards and
-        lane changes after the last of them."""
-        for row in rows:
-            self.events_run += row["collision_events"]
-            self.contact += row["colliding_pairs"]
-        self.steps += len(rows)
+        compiled step): their collision events and colliding pairs (`rows`, arrays shaped (steps,
+        runs)), and the cumulative rewards and lane changes after the last of them."""
+        self.events_run += rows["collision_events"].sum(axis=0)
+        self.contact += rows["colliding_pairs"].sum(axis=0)
+        self.steps += len(rows["collision_events"])
         self.cum_reward = np.array(cum_reward)  # the caller may reuse its buffers
         self.lane_changes = np.array(lane_changes)
 

@@ -300,7 +300,7 @@ class Recorder:
         self.floats = np.empty((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
         self.ints = np.empty((self.scratch_slot + 1, len(INT_FIELDS), *shape), dtype=np.int64)
         self.held: list[int] = []  # steps in the block, in order
-        self.rows: list[dict[str, np.ndarray]] = []
+        self.rows: list[dict[str, np.ndarray]] = []  # per-step fields, blocks of (steps, runs)
         self.totals = metrics.Totals(shape, config.metrics.ttc_threshold)
 
     def slot(self, t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -329,14 +329,14 @@ class Recorder:
         return slots
 
     def commit(self, steps: np.ndarray, slots: np.ndarray,
-               rows: list[dict[str, np.ndarray]]) -> None:
-        """Steps written to `slots` by the compiled step (which also added them to the totals)."""
-        for row in rows:
-            row["colliding_pairs"] = row["colliding_pairs"].astype(np.int64)
-            row["collision_events"] = row["collision_events"].astype(np.int64)
+               rows: dict[str, np.ndarray]) -> None:
+        """Steps written to `slots` by the compiled step (which also added them to the totals),
+        with their per-step fields `rows`, arrays shaped (steps, runs)."""
+        for name in metrics.ROW_COUNTS:
+            rows[name] = rows[name].astype(np.int64)
         self.totals.close_steps(rows, self.floats[slots[-1], _FLOAT_AT["cum_reward"]],
                                 self.ints[slots[-1], _INT_AT["lane_changes"]])
-        self.rows.extend(rows)
+        self.rows.append(rows)
         self._held(steps.tolist())
 
     def add(self, t: int, row: dict[str, np.ndarray], frame: dict[str, np.ndarray],
@@ -353,7 +353,7 @@ class Recorder:
             self.totals.add(floats[f["v"]], floats[f["ttc"]], floats[f["gap"]], ints[i["kind"]],
                             ints[i["events"]], floats[f["cum_reward"]], ints[i["lane_changes"]],
                             row)
-        self.rows.append(row)
+        self.rows.append({k: np.asarray(value)[None] for k, value in row.items()})
         self._held([t])
 
     def _held(self, steps: list[int]) -> None:
@@ -381,15 +381,22 @@ class Recorder:
             trajectories, kept = {}, np.zeros(0, dtype=np.int64)
         else:
             trajectories, kept = self._block()
-        b = len(runs)
-        keys = sorted({k for row in self.rows for k in row})
-        steps = {k: np.stack([np.asarray(row.get(k, np.full(b, np.nan)), dtype=float)
-                              if k not in ("colliding_pairs", "collision_events")
-                              else np.asarray(row[k]) for row in self.rows]) for k in keys}
+        keys = sorted({k for rows in self.rows for k in rows})
+        steps = {k: np.concatenate([_row_field(rows, k, len(runs)) for rows in self.rows])
+                 for k in keys}
         dt = self.config.dynamics.dt
         return BatchResult(runs=runs, kept_steps=kept, trajectories=trajectories, steps=steps,
                            run_summary=self.totals.run_summary(dt),
                            vehicle_summary=self.totals.vehicle_summary(dt))
+
+
+def _row_field(rows: dict[str, np.ndarray], name: str, b: int) -> np.ndarray:
+    """Per-step field `name` of a block of rows, (steps, runs); NaN where the block has none."""
+    if name in metrics.ROW_COUNTS:
+        return np.asarray(rows[name])
+    if name not in rows:
+        return np.full((len(rows["collision_events"]), b), np.nan)
+    return np.asarray(rows[name], dtype=float)
 
 
 @dataclass(frozen=True)
