@@ -103,14 +103,14 @@ def _horner_py(coef, t):
 _horner = _jit(_horner_py, _nrt=False)
 
 
-def _grown(a, size):
+def _grown_py(a, size):
     """a copied into a longer array of at least `size` elements."""
     out = np.empty(max(size, 2 * a.size), dtype=a.dtype)
     out[:a.size] = a
     return out
 
 
-_grown = _jit(_grown)
+_grown = _jit(_grown_py)
 
 
 def _segment(e_lane, order, count, lane):
@@ -183,10 +183,11 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
 
     Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
     recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS; P_imitation of CEGT is left to the caller)
-    and per-run rows (ROW_FIELDS); `scratch` is _scratch's working space. CEGT (`is_cegt`): A_causal = cm * N + C_bar(t - 1) (eq. 16),
-    N the causal-noise normal completed from `causal_log`, and imitation where A_causal > threshold
-    (causal.imitation_threshold); EGT: A_causal = 0 and imitation where R < p_fixed. The
-    imitation noise is completed from `noise_log` for the imitators alone.
+    and per-run rows (ROW_FIELDS); `scratch` is _scratch's working space. CEGT (`is_cegt`):
+    A_causal = cm * N + C_bar(t - 1) (eq. 16), N the causal-noise normal completed from
+    `causal_log`, and imitation where A_causal > threshold (causal.imitation_threshold); EGT:
+    A_causal = 0 and imitation where R < p_fixed. The imitation noise is completed from
+    `noise_log` for the imitators alone.
     """
     (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
      sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
