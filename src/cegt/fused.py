@@ -54,16 +54,9 @@ def _params(config: Config, n: int) -> np.ndarray:
         lc.time_gap, period, lc.duration - 1e-9], dtype=np.float64)
 
 
-# The per-run helpers of the step. numba counts references to each array a compiled function is
-# handed, with an atomic increment and decrement, and at four vehicles a run that counting took a
-# third of the step; helpers that allocate nothing are compiled without numba's runtime
-# (`_nrt=False`), which counts nothing.
-_insertion = _jit(kernels._insertion_order_py, _nrt=False)
-_entries = _jit(kernels._entries_py, _nrt=False)
-_link = _jit(kernels._link_py, _nrt=False)
-_vicinity = _jit(kernels._vicinity_py, _nrt=False)
-_best_trial = _jit(kernels._best_trial_py, _nrt=False)
-_pairwise_sum = kernels._pairwise_sum
+# The per-run helpers of the step, compiled without numba's runtime (kernels._jit says why).
+_insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernels._link
+_vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
 
 
 def _wrap_py(x, period):

@@ -28,7 +28,10 @@ def _jit(function, **options):
     """`function` compiled (cached on disk) when numba is there, else itself (never called then).
 
     numpy's error model: a float division by zero gives inf or NaN as in numpy, not an exception
-    (and no test on every division)."""
+    (and no test on every division). Helpers that allocate nothing are compiled with
+    `_nrt=False`, without numba's runtime: it would count references to every array they are
+    handed (atomic operations; at four vehicles a run, a third of the compiled step). Each Python
+    function has one compiled flavour, as numba's cache does not tell flavours apart."""
     if numba is None:
         return function
     return numba.njit(cache=True, nogil=True, error_model="numpy", **options)(function)
@@ -58,7 +61,7 @@ def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, effici
     return vi + offsets[best]
 
 
-_best_trial = _jit(_best_trial_py, inline="always")
+_best_trial = _jit(_best_trial_py, _nrt=False)
 
 
 def _mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base,
@@ -109,7 +112,7 @@ def _insertion_order_py(x, order):
         order[q] = p
 
 
-_insertion_order = _jit(_insertion_order_py, inline="always")
+_insertion_order = _jit(_insertion_order_py, _nrt=False)
 _order_by_x = _jit(_order_by_x_py)
 
 
@@ -141,7 +144,7 @@ def _entries_py(by_x, x, lane, target, starts, e_veh, e_lane, e_x, order):
     return count
 
 
-_entries = _jit(_entries_py)
+_entries = _jit(_entries_py, _nrt=False)
 
 
 def _link_py(order, count, e_veh, e_lane, e_x, lane, length, periodic, period, leader,
@@ -178,7 +181,7 @@ def _link_py(order, count, e_veh, e_lane, e_x, lane, length, periodic, period, l
             follower[ahead] = behind
 
 
-_link = _jit(_link_py)
+_link = _jit(_link_py, _nrt=False)
 
 
 def _neighbours(x, lane, target, length, periodic, period):
@@ -324,7 +327,7 @@ def _vicinity_py(s, by_s, reward, radius, period, wanted, out):
         out[i] = best_j
 
 
-_vicinity = _jit(_vicinity_py)
+_vicinity = _jit(_vicinity_py, _nrt=False)
 
 
 def _best_in_vicinity(s, reward, radius, period):
