@@ -13,6 +13,9 @@ import os
 
 import numpy as np
 
+# With Intel's SVML installed (the icc_rt package) numba may vectorise libm calls with SVML, which
+# rounds differently; the compiled step's cos must be libm's, as numpy's (read when numba loads).
+os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
 try:
     import numba
 except ImportError:  # numba is a dependency, but the numpy path keeps working without it
