@@ -106,7 +106,7 @@ def _grown_py(a, size):
 _grown = _jit(_grown_py)
 
 
-def _segment(e_lane, order, count, lane):
+def _segment_py(e_lane, order, count, lane):
     """[start, stop) of `lane`'s entries among the entries sorted by (lane, x)."""
     lo, hi = 0, count
     while lo < hi:
@@ -125,7 +125,7 @@ def _segment(e_lane, order, count, lane):
     return start, lo
 
 
-_segment = _jit(_segment, _nrt=False)
+_segment = _jit(_segment_py, _nrt=False)
 
 
 def _scratch_py(n, n_lanes, n_trials):
@@ -156,7 +156,7 @@ def _scratch_py(n, n_lanes, n_trials):
     infl = np.empty(n)
     score = np.empty(n_trials)
     new_keys = np.empty(64, dtype=np.int64)
-    stack, values = np.empty((3, 64), dtype=np.int64), np.empty(64)  # kernels.pairwise_scratch
+    stack, values = kernels.pairwise_scratch()
     vb = np.empty(n)  # this run's rows, copied (a view per run would be reference-counted)
     tgt = np.empty(n, dtype=np.int64)
     rew = np.empty(n)
@@ -235,10 +235,10 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             elapsed[b, i] = np.nan if (done or not changing) else el
             s[i] = _wrap(x_new[i], period) if periodic else x_new[i]
         # 2. Neighbours (one sort) and the decision (Algorithm 1).
-        if n <= 32:  # one stable sort by road position serves the whole step (kernels._order_by_x)
+        if n <= kernels.SMALL_SORT:  # one stable sort by road position serves the whole step
             _insertion(s, by_s)
-        else:
-            by_s[:] = np.argsort(s, kind="mergesort")
+        else:  # (a call that allocates, so reference-counted: only for large fleets)
+            kernels._order_by_x(s, by_s)
         count = _entries(by_s, s, ln, tgt, starts, e_veh, e_lane, e_x, order)
         _link(order, count, e_veh, e_lane, e_x, ln, length, periodic, period, ldr, flw, gap,
               gap_b)

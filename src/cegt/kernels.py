@@ -96,10 +96,13 @@ def mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base
         float(v_min), float(v_max))
 
 
+SMALL_SORT = 32  # up to this many vehicles a run, _order_by_x sorts by insertion
+
+
 def _order_by_x_py(x, order):
     """order = the indices of x sorted stably (ties in index order), as np.argsort(kind="stable").
     Insertion sort for a small fleet (no allocation), a merge sort otherwise."""
-    if x.size > 32:
+    if x.size > SMALL_SORT:
         order[:] = np.argsort(x, kind="mergesort")
     else:
         _insertion_order(x, order)
@@ -421,9 +424,12 @@ def _pairwise_sum_py(a, lo, n, stack, values):
 _pairwise_sum = _jit(_pairwise_sum_py, _nrt=False)
 
 
-def pairwise_scratch() -> tuple[np.ndarray, np.ndarray]:
+def _pairwise_scratch_py():
     """The stack and partial sums _pairwise_sum works in (depth 64: any row that fits memory)."""
     return np.empty((3, 64), dtype=np.int64), np.empty(64)
+
+
+pairwise_scratch = _jit(_pairwise_scratch_py)
 
 
 def stream_head(seed: int, purpose: int) -> np.uint64:

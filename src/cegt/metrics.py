@@ -56,9 +56,10 @@ class Totals:
         self.lane_changes = np.zeros((b, n), dtype=np.int64)
 
     def add(self, v, ttc, gap, kind, events, cum_reward, lane_changes,
-            row: dict[str, np.ndarray]) -> None:
+            rows: dict[str, np.ndarray]) -> None:
         """One step: its speeds, TTC, gaps (NaN without a leader), decision kinds, new collision
-        events per vehicle, cumulative rewards, lane changes, and its per-run rows."""
+        events per vehicle, cumulative rewards, lane changes, and its per-run rows (a block of
+        one step, as close_steps takes)."""
         from . import kernels
 
         if self.compiled:
@@ -75,7 +76,7 @@ class Totals:
             self.imitation += (kind == 1).sum(axis=1)
             self.evolutionary += ((kind == 1) | (kind == 2)).sum(axis=1)
             self.events_vehicle += events
-        self.close_steps({k: np.asarray(row[k])[None] for k in ROW_COUNTS}, cum_reward, lane_changes)
+        self.close_steps(rows, cum_reward, lane_changes)
 
     def close_steps(self, rows: dict[str, np.ndarray], cum_reward, lane_changes) -> None:
         """The per-run part of steps whose per-vehicle part is already added (by `add`, or by the

@@ -348,12 +348,13 @@ class Recorder:
         for k, name in enumerate(INT_FIELDS[:-1]):
             ints[k] = frame[name]
         ints[-1] = 0 if events is None else events
+        rows = {k: np.asarray(value)[None] for k, value in row.items()}  # a block of one step
         if t > 0:
             f, i = _FLOAT_AT, _INT_AT
             self.totals.add(floats[f["v"]], floats[f["ttc"]], floats[f["gap"]], ints[i["kind"]],
                             ints[i["events"]], floats[f["cum_reward"]], ints[i["lane_changes"]],
-                            row)
-        self.rows.append({k: np.asarray(value)[None] for k, value in row.items()})
+                            rows)
+        self.rows.append(rows)
         self._held([t])
 
     def _held(self, steps: list[int]) -> None:
