@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import importlib
 from pathlib import Path
 from typing import Iterable
 
@@ -66,9 +65,10 @@ def simulate(scenario: str | Config = "case1", policies: str | Iterable[str] | N
     ids = run_indices(config) if run_ids is None else np.asarray(list(run_ids), dtype=np.int64)
     size = len(ids) if not batch_size else int(batch_size)
     if out is not None:  # a streamed batch hands whole runs over at once (see FolderWriter)
+        from .simulate import STREAM_BLOCK_ROWS  # read now: tests make the groups small
+
         rows = len(kept_steps(config)) * config.vehicles.n_vehicles
-        block = importlib.import_module(".simulate", __package__).STREAM_BLOCK_ROWS
-        size = min(size, max(1, block // max(rows, 1)))
+        size = min(size, max(1, STREAM_BLOCK_ROWS // max(rows, 1)))
     writer = FolderWriter(out, config) if out is not None else contextlib.nullcontext()
     with writer:
         parts = []

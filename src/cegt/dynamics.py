@@ -105,6 +105,11 @@ def detect_collisions(x: np.ndarray, y: np.ndarray, d_safe: float,
         hit = close & (np.abs(ys[:, k:] - ys[:, :-k]) < lateral_threshold)
         rows, cols = np.nonzero(hit)
         found.append((rows, order[rows, cols], order[rows, cols + k]))
+    return _as_pairs(found)
+
+
+def _as_pairs(found: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Pairs:
+    """The (runs, followers, leaders) found pass by pass, as one Pairs in pass order."""
     if not found:
         empty = np.zeros(0, dtype=np.int64)
         return Pairs(empty, empty, empty)
@@ -134,11 +139,7 @@ def _detect_on_ring(x, y, d_safe, lateral_threshold, period) -> Pairs:
         hit = close & (np.abs(ys[:, ahead] - ys) < lateral_threshold)
         rows, at = np.nonzero(hit)
         found.append((rows, order[rows, at], order[rows, ahead[at]]))
-    if not found:
-        empty = np.zeros(0, dtype=np.int64)
-        return Pairs(empty, empty, empty)
-    run, follower, leader = (np.concatenate(part) for part in zip(*found, strict=True))
-    return Pairs(run, follower, leader)
+    return _as_pairs(found)
 
 
 def new_events(pairs: Pairs, previous_keys: np.ndarray, n_vehicles: int) -> tuple[Pairs, np.ndarray]:

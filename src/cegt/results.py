@@ -21,7 +21,7 @@ import pandas as pd
 
 from .config import Config, ConfigError, dumps_toml, load_toml
 from .policies.base import DECISION_NAMES
-from .simulate import RING_FIELDS, TRAJECTORY_FIELDS, BatchResult, field_dtype
+from .simulate import BatchResult, field_dtype, trajectory_fields
 
 TABLES = ("trajectories", "runs", "vehicles", "steps")
 # Columns every reader relies on (README, "Output format"); a table without one of them was not
@@ -120,7 +120,7 @@ def empty_block(config: Config) -> dict[str, np.ndarray]:
     """No kept step: every trajectory field with zero rows, so the table keeps its columns."""
     n = config.vehicles.n_vehicles
     return {name: np.zeros((0, 0, n), dtype=field_dtype(name))
-            for name in TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ())}
+            for name in trajectory_fields(config)}
 
 
 def concat(parts: list[dict[str, pd.DataFrame]]) -> dict[str, pd.DataFrame]:

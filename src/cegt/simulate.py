@@ -58,14 +58,9 @@ def gap_acceptance(config: Config, x: np.ndarray, v: np.ndarray, lane: np.ndarra
     period = period_of(config.road)
     ahead, behind = lane_neighbours(x, lane, target, lane + step, x, me, period)
     length = config.vehicles.length
-    if period is None:
-        gap_ahead = np.where(ahead >= 0, gather(x, ahead) - x - length, np.inf)
-        gap_behind = np.where(behind >= 0, x - gather(x, behind) - length, np.inf)
-    else:
-        gap_ahead = np.where(ahead >= 0, spacing(x, gather(x, ahead, 0.0), period) - length,
-                             np.inf)
-        gap_behind = np.where(behind >= 0, spacing(gather(x, behind, 0.0), x, period) - length,
-                              np.inf)
+    gap_ahead = np.where(ahead >= 0, spacing(x, gather(x, ahead, 0.0), period) - length, np.inf)
+    gap_behind = np.where(behind >= 0, spacing(gather(x, behind, 0.0), x, period) - length,
+                          np.inf)
     need = np.maximum(config.collision.d_safe, lc.time_gap * v)
     return wants & (gap_ahead >= need) & (gap_behind >= need)
 
@@ -194,11 +189,11 @@ TRAJECTORY_FIELDS = ("lane", "target_lane", "x", "y", "v", "a", "vy", "ay", "ste
                      "causal_influence", "p_imitation", "kind", "in_collision", "changing_lane",
                      "lane_changes")
 RING_FIELDS = ("x_road",)  # recorded on a ring road only: x mod road.length (x is the odometer)
-DERIVED = ("steering", "x_road")  # made from the other fields when a block of steps is kept
 
 
 def _snapshot(state: State, nb: Neighbours, y, vy, ay, rec: StepRecord | None):
-    """The recorded fields of one step (but DERIVED), arrays (runs, vehicles)."""
+    """The recorded fields of one step (but those complete_block derives), arrays (runs,
+    vehicles)."""
     v_leader = np.where(nb.leader >= 0, gather(state.v, nb.leader), np.nan)
     gap = np.where(np.isfinite(nb.gap), nb.gap, np.nan)
     zeros = np.zeros(state.shape)
@@ -238,11 +233,16 @@ def kept_steps(config: Config) -> np.ndarray:
     return np.arange(0, config.n_steps + 1, every) if every else np.zeros(0, dtype=np.int64)
 
 
+def trajectory_fields(config: Config) -> tuple[str, ...]:
+    """The trajectory columns of this road: TRAJECTORY_FIELDS, and RING_FIELDS on a ring."""
+    return TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ())
+
+
 def complete_block(config: Config, block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Kept steps (steps, runs, vehicles) with the DERIVED fields added, in TRAJECTORY_FIELDS
-    order (steering from the path, eq. 27-28; x_road on a ring)."""
+    """Kept steps (steps, runs, vehicles) with the derived fields added, in TRAJECTORY_FIELDS
+    order: steering from the path (eq. 27-28) and, on a ring, x_road."""
     out = {}
-    for name in TRAJECTORY_FIELDS + (RING_FIELDS if config.road.periodic else ()):
+    for name in trajectory_fields(config):
         if name == "steering":
             out[name] = lanechange.steering_angle(block["v"], block["a"], block["vy"], block["ay"],
                                                   config.lane_change.wheelbase)
