@@ -109,8 +109,6 @@ def mobil(obs: Observation, config: Config, a_now: np.ndarray) -> MobilTerms:
     ahead, behind = lane_neighbours(obs.x, obs.lane, obs.target_lane, target, obs.x, me, period)
 
     def gap(x_behind, x_ahead):
-        if period is None:
-            return x_ahead - x_behind - length
         return spacing(x_behind, x_ahead, period) - length
 
     # The changer behind its new leader.
