@@ -391,6 +391,18 @@ def test_ctrl_c_in_simulate_says_nothing_complete_was_written(monkeypatch, capsy
     assert not (tmp_path / "never").exists()
 
 
+def test_ctrl_c_in_density_says_finished_work_is_saved(monkeypatch, capsys, tmp_path):
+    """cegt density saves each density as it finishes and skips it when rerun."""
+    import cegt.experiments.density
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(cegt.experiments.density, "run_study", interrupted)
+    argv = ["density", "--densities", "10", "--runs", "1", "--quiet", "--out", str(tmp_path / "d")]
+    assert main(argv) == 130
+    _one_line_error(capsys, "interrupted; finished work is saved, rerun the same command")
+
+
 def test_a_job_too_large_for_memory_is_one_line(monkeypatch, capsys, tmp_path):
     import cegt.api
 

@@ -484,7 +484,7 @@ COMMANDS = {"simulate": cmd_simulate, "sumo": cmd_sumo, "paper": cmd_paper, "rep
 
 
 # Commands that save each finished piece as they go, and skip it when rerun.
-RESUMABLE = ("paper", "sensitivity", "calibrate")
+RESUMABLE = ("paper", "sensitivity", "calibrate", "density")
 
 
 def main(argv: list[str] | None = None) -> int:
