@@ -124,7 +124,7 @@ def measure(case: Case) -> dict:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     from . import kernels
 
-    return {**asdict(case), "seconds": round(seconds, 6),
+    return {**asdict(case), "seconds": round(seconds, 9),  # ns: the throughput below is exact to it
             "vehicle_steps_per_s": round(vehicle_steps / seconds, 1),
             "peak_rss_mb": round(peak, 1), "kernels": "numba" if kernels.enabled() else "numpy",
             **({"note": note} if note else {})}
