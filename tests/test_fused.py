@@ -57,32 +57,6 @@ def test_what_the_compiled_step_does_not_cover_takes_the_numpy_step(monkeypatch)
     pd.testing.assert_frame_equal(a.trajectories, b.trajectories, check_exact=True)
 
 
-@pytest.mark.skipif(kernels.numba is None, reason="numba not installed")
-def test_compiled_normals_are_numpys_box_muller():
-    """The step completes each normal draw from numpy's log1p with sqrt and cos; that is the same
-    number only while numpy's float64 cos is libm's, as numba's is. A numpy that vectorises cos
-    would fail here first."""
-    from cegt.random import Purpose, box_muller, log_grid
-
-    runs, steps, n = np.arange(50), np.arange(1, 41), 50
-    logs = log_grid(7, runs, steps, n, Purpose.CAUSAL_NOISE)
-    u1 = kernels.uniform_grid(7, int(Purpose.CAUSAL_NOISE), runs, steps, n, 0)
-    u2 = kernels.uniform_grid(7, int(Purpose.CAUSAL_NOISE), runs, steps, n, 1)
-    head = kernels.stream_head(7, int(Purpose.CAUSAL_NOISE))
-
-    @kernels.numba.njit
-    def completed(logs, head, runs, steps):
-        out = np.empty(logs.shape)
-        for t in range(steps.size):
-            for b in range(runs.size):
-                stream = kernels._run_stream(head, runs[b], steps[t])
-                for i in range(logs.shape[2]):
-                    out[t, b, i] = fused._normal(logs[t, b, i], stream, i)
-        return out
-
-    assert np.array_equal(completed(logs, head, runs, steps), box_muller(u1, u2))
-
-
 def test_compiled_sums_add_in_numpys_order():
     rng = np.random.default_rng(3)
     stack, values = kernels.pairwise_scratch()

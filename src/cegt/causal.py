@@ -16,6 +16,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .random import log_positive
+
 
 @dataclass(frozen=True)
 class Moments:
@@ -126,9 +128,11 @@ def adjustment(cm: float, noise: np.ndarray, c_bar_previous: np.ndarray) -> np.n
     return cm * noise + c_bar_previous[:, None]
 
 
-def imitation_probability(a_causal: np.ndarray, alpha: float, beta: float) -> np.ndarray:
-    """P_imitation = 1 / (1 + exp(-beta (A_causal - alpha))) (eq. 17); P_mutation = 1 - P (eq. 18)."""
-    out = np.subtract(a_causal, alpha)  # 0.5 (1 + tanh(0.5 beta (A - alpha))), in place
+def imitation_probability(a_causal: np.ndarray, alpha: float, beta: float,
+                          out: np.ndarray | None = None) -> np.ndarray:
+    """P_imitation = 1 / (1 + exp(-beta (A_causal - alpha))) (eq. 17); P_mutation = 1 - P (eq. 18).
+    Written to `out` if given (it may be a_causal itself)."""
+    out = np.subtract(a_causal, alpha, out=out)  # 0.5 (1 + tanh(0.5 beta (A - alpha))), in place
     out *= 0.5 * beta
     np.tanh(out, out=out)
     out += 1.0
@@ -141,16 +145,14 @@ def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
 
     R < P_imitation(A) (eq. 17) holds exactly when A > alpha + logit(R) / beta, so the decision
     needs no function of A: the threshold is a function of the draw alone, made for a block of
-    steps at once, and the decision is one comparison (with beta = 0, P = 1/2 for every A).
+    steps at once, and the decision is one comparison (with beta = 0, P = 1/2 for every A). The
+    log is cegt.random's arithmetic one, the same on every machine (kernels.imitation_threshold is
+    its compiled twin); R = 0 gives -inf: always imitate.
     """
     if beta == 0:
         return np.where(u < 0.5, -np.inf, np.inf)
-    out = np.subtract(1.0, u)  # alpha + log(u / (1 - u)) / beta, in place (no temporaries)
-    with np.errstate(divide="ignore", over="ignore"):  # +-inf: always or never imitate
-        np.log(np.divide(u, out, out=out), out=out)
-        out /= beta
-    out += alpha
-    return out
+    logit = np.where(u > 0.0, log_positive(u / (1.0 - u)), -np.inf)
+    return logit / beta + alpha
 
 
 def effectiveness(step_reward: np.ndarray, cm: float, c_bar: np.ndarray,

@@ -5,11 +5,10 @@ costs microseconds of dispatch, which at a few vehicles per run is most of the s
 step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; SPEC.md 6 for lane-change starts) runs as one
 compiled loop over runs, in the same order of IEEE operations as its numpy twin (sums over vehicles
 follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
-(tests/test_fused.py). What needs numpy's transcendental functions, which do not round as libm
-does, is made in numpy for a block of steps beforehand, as it depends on the draws alone: the
-log1p of the normal draws (random.log_grid; the step completes a draw with sqrt and libm's cos
-where it is used) and the imitation thresholds on A_causal (causal.imitation_threshold, the form of
-eq. 17 both paths decide with); the recorded P_imitation (tanh) is made afterwards.
+(tests/test_fused.py). What depends on the draws alone is made for a block of steps beforehand: the normal draws
+(kernels.normal_grid, one vectorised loop) and the imitation thresholds on A_causal
+(causal.imitation_threshold, the form of eq. 17 both paths decide with); the recorded P_imitation
+(numpy's tanh) is made afterwards.
 
 Used for CEGT and EGT when the kernels are on, the motion is the engine's own (not SUMO's) and the
 causal window never wraps within the run; everything else takes `simulate.step`.
@@ -22,9 +21,9 @@ import numpy as np
 from . import causal, kernels, lanechange
 from .config import Config
 from .kernels import _accumulate_compiled as _accumulate
-from .kernels import _jit, _run_stream, _uniform_of
+from .kernels import _jit, _run_stream, _uniform_of, numba
 from .policies.base import DecisionKind, trial_offsets
-from .random import Purpose, log_grid
+from .random import Purpose
 
 ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
@@ -68,14 +67,6 @@ def _wrap_py(x, period):
 _wrap = _jit(_wrap_py, inline="always")
 
 
-def _normal_py(log_u1, stream, vehicle):
-    """random.box_muller of one vehicle from log(1 - u1) (random.log_grid) and its second uniform."""
-    return np.sqrt(-2.0 * log_u1) * np.cos(2.0 * np.pi * _uniform_of(stream, vehicle, 1))
-
-
-_normal = _jit(_normal_py, inline="always")
-
-
 def _clip_py(value, low, high):
     """np.clip of one value (max, then min, as numpy's clip)."""
     value = value if value > low else low
@@ -94,16 +85,6 @@ def _horner_py(coef, t):
 
 
 _horner = _jit(_horner_py, _nrt=False)
-
-
-def _grown_py(a, size):
-    """a copied into a longer array of at least `size` elements."""
-    out = np.empty(max(size, 2 * a.size), dtype=a.dtype)
-    out[:a.size] = a
-    return out
-
-
-_grown = _jit(_grown_py)
 
 
 def _segment_py(e_lane, order, count, lane):
@@ -155,14 +136,13 @@ def _scratch_py(n, n_lanes, n_trials):
     rw = np.empty(n)
     infl = np.empty(n)
     score = np.empty(n_trials)
-    new_keys = np.empty(64, dtype=np.int64)
     stack, values = kernels.pairwise_scratch()
     vb = np.empty(n)  # this run's rows, copied (a view per run would be reference-counted)
     tgt = np.empty(n, dtype=np.int64)
     rew = np.empty(n)
     return (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts,
-            a_c, imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, new_keys, stack,
-            values, vb, tgt, rew)
+            a_c, imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, stack, values,
+            vb, tgt, rew)
 
 
 _scratch = _jit(_scratch_py)
@@ -170,17 +150,16 @@ _scratch = _jit(_scratch_py)
 
 def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, lane, target,
              desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
-             total_sum, keys, causal_log, threshold, noise_log, offsets, pos_c, vel_c, acc_c, out_f,
-             out_i, out_r, scratch):
+             total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c, acc_c,
+             out_f, out_i, out_r, scratch):
     """One step of every run, in place on the state arrays; returns this step's contact keys.
 
     Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
     recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS; P_imitation of CEGT is left to the caller)
     and per-run rows (ROW_FIELDS); `scratch` is _scratch's working space. CEGT (`is_cegt`):
-    A_causal = cm * N + C_bar(t - 1) (eq. 16), N the causal-noise normal completed from
-    `causal_log`, and imitation where A_causal > threshold (causal.imitation_threshold); EGT:
-    A_causal = 0 and imitation where R < p_fixed. The imitation noise is completed from
-    `noise_log` for the imitators alone.
+    A_causal = cm * N + C_bar(t - 1) (eq. 16), N from `causal_noise`, and imitation where
+    A_causal > threshold (causal.imitation_threshold); EGT: A_causal = 0 and imitation where
+    R < p_fixed. Imitators add `imitation_noise` (eq. 21).
     """
     (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
      sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
@@ -191,15 +170,15 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
     nf = float(n)
     count_after = step + 1
     (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts, a_c,
-     imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, new_keys, stack, values, vb,
-     tgt, rew) = scratch
-    n_keys = 0
+     imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, stack, values, vb, tgt,
+     rew) = scratch
+    # This step's contact keys: appended to a list (rare), as an array grown in the loop would be
+    # reference-counted on every run.
+    found = numba.typed.List.empty_list(numba.types.int64)
     for b in range(b_runs):
         s_coop = _run_stream(heads[0], runs[b], step + 1)
         s_strategy = _run_stream(heads[1], runs[b], step + 1)
         s_lane = _run_stream(heads[2], runs[b], step + 1)
-        s_noise = _run_stream(heads[3], runs[b], step + 1)
-        s_causal = _run_stream(heads[4], runs[b], step + 1)
         # 1. Kinematics (eq. 1), the pass-through net, lane changes and lateral motion (eq. 28).
         has_leader = False
         for i in range(n):
@@ -247,7 +226,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             u = _uniform_of(s_coop, i, 0)
             coop[i] = coop_scale * (neg_lam * (c_low[b] + (c_high[b] - c_low[b]) * u))
             if is_cegt:
-                a_c[i] = cm * _normal(causal_log[b, i], s_causal, i) + c_bar[b]
+                a_c[i] = cm * causal_noise[b, i] + c_bar[b]
                 imitates[i] = a_c[i] > threshold[b, i]
             else:
                 a_c[i] = 0.0
@@ -258,7 +237,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
         v_sum = _pairwise_sum(vb, 0, n, stack, values)
         for i in range(n):
             if imitates[i]:
-                tv = vb[best_j[i]] + sigma * _normal(noise_log[b, i], s_noise, i)
+                tv = vb[best_j[i]] + sigma * imitation_noise[b, i]
                 out_i[2, b, i] = IMITATION
             else:
                 vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
@@ -285,8 +264,6 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             out_i[6, b, i] = 0
         n_pairs, fresh = 0, 0
         for k in range(1, n):  # pass k: each vehicle and the k-th next in x order
-            if n_keys + n > new_keys.size:  # room for this pass's pairs
-                new_keys = _grown(new_keys, n_keys + n)
             close_any = False
             for p in range(n if periodic else n - k):
                 q = p + k - n if p + k >= n else p + k
@@ -310,8 +287,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
                             fresh += 1
                             out_i[6, b, f] += 1
                             out_i[6, b, lead] += 1
-                        new_keys[n_keys] = key
-                        n_keys += 1
+                        found.append(key)
                         n_pairs += 1
             if not close_any:
                 break
@@ -427,7 +403,11 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             lane[b, i] = ln[i]
             reward[b, i] = rw[i]
             leader[b, i] = ldr[i]
-    return np.sort(new_keys[:n_keys])
+    keys_now = np.empty(len(found), dtype=np.int64)
+    for j in range(keys_now.size):
+        keys_now[j] = found[j]
+    keys_now.sort()
+    return keys_now
 
 
 _step = _jit(_step_py)
@@ -435,8 +415,8 @@ _step = _jit(_step_py)
 
 def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, lane, target,
               desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
-              total_sum, keys, causal_log, threshold, noise_log, offsets, pos_c, vel_c, acc_c, out_f,
-              out_i, out_r, slots, at, ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
+              total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c,
+              acc_c, out_f, out_i, out_r, slots, at, ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
               imitation, evolutionary, events_vehicle):
     """Steps first + 1 .. first + len(slots): each written to out_f[slots[k]], out_i[slots[k]] and
     out_r[k], and added to the summaries' totals (metrics.Totals); returns the contact keys.
@@ -446,8 +426,8 @@ def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, 
         f, i = out_f[slots[k]], out_i[slots[k]]
         keys = _step(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first + k, x, v, lane,
                      target, desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar,
-                     c_low, c_high, total_sum, keys, causal_log[k], threshold[k], noise_log[k],
-                     offsets, pos_c, vel_c, acc_c, f, i, out_r[k], scratch)
+                     c_low, c_high, total_sum, keys, causal_noise[k], threshold[k],
+                     imitation_noise[k], offsets, pos_c, vel_c, acc_c, f, i, out_r[k], scratch)
         _accumulate(f[at[0]], f[at[1]], f[at[2]], i[at[3]], i[at[4]], ttc_threshold, v_sum,
                     min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
     return keys
@@ -467,8 +447,7 @@ class Loop:
         self.periodic = int(config.road.periodic)
         self.n_lanes = int(config.road.n_lanes)
         self.heads = np.array([kernels.stream_head(seed, p) for p in
-                               (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE,
-                                Purpose.IMITATION_NOISE, Purpose.CAUSAL_NOISE)])
+                               (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE)])
         ev = config.evolution
         self.offsets = np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step))
         self.path = tuple(np.ascontiguousarray(c) for c in
@@ -489,18 +468,24 @@ class Loop:
         self.total_sum = copy(state.total_reward_sum, dtype=float)
         self.keys = np.zeros(0, dtype=np.int64)
         self.step_index = state.step
+        self.draws = None
 
     def advance(self, recorder, count: int) -> None:
         """Advance `count` steps in one compiled call, recording them through `recorder`."""
         c, b, n = self.config, *self.x.shape
         steps = np.arange(self.step_index + 1, self.step_index + count + 1)
-        noise_log = log_grid(self.seed, self.runs, steps, n, Purpose.IMITATION_NOISE)
+        if self.draws is None:  # the draws of a block, made in place: fresh memory costs faults
+            self.draws = np.empty((3 if self.cegt else 1, BLOCK, b, n))
+        imitation_noise = kernels.normal_grid(self.seed, int(Purpose.IMITATION_NOISE), self.runs,
+                                              steps, n, out=self.draws[0, :count])
         if self.cegt:
-            causal_log = log_grid(self.seed, self.runs, steps, n, Purpose.CAUSAL_NOISE)
-            u = kernels.uniform_grid(self.seed, int(Purpose.STRATEGY), self.runs, steps, n)
-            threshold = causal.imitation_threshold(u, c.causal.alpha, c.causal.beta)
+            causal_noise = kernels.normal_grid(self.seed, int(Purpose.CAUSAL_NOISE), self.runs,
+                                               steps, n, out=self.draws[1, :count])
+            u = kernels.uniform_grid(self.seed, int(Purpose.STRATEGY), self.runs, steps, n,
+                                     out=self.draws[2, :count])
+            threshold = kernels.imitation_threshold(u, c.causal.alpha, c.causal.beta)
         else:
-            causal_log = threshold = np.zeros((count, 1, 1))
+            causal_noise = threshold = np.zeros((count, 1, 1))
         slots = recorder.reserve(steps)
         rows = np.empty((count, len(ROW_FIELDS), b))
         t = recorder.totals
@@ -509,14 +494,19 @@ class Loop:
                            self.x, self.v, self.lane, self.target, self.desired, self.elapsed,
                            self.lane_changes, self.reward, self.cum_reward, self.leader,
                            self.moments, self.c_bar, self.c_low, self.c_high, self.total_sum,
-                           self.keys, causal_log, threshold, noise_log, self.offsets, *self.path,
+                           self.keys, causal_noise, threshold, imitation_noise, self.offsets, *self.path,
                            recorder.floats, recorder.ints, rows, slots, recorder.positions,
                            float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
                            t.any_below, t.imitation, t.evolutionary, t.events_vehicle)
         self.step_index += count
         if self.cegt:  # P_imitation of the kept steps (eq. 17), from their A_causal
             kept = slots[slots < recorder.scratch_slot]
-            at = recorder.field_index
-            recorder.floats[kept, at["p_imitation"]] = causal.imitation_probability(
-                recorder.floats[kept, at["a_causal"]], c.causal.alpha, c.causal.beta)
+            f, a, p = recorder.floats, recorder.field_index["a_causal"], \
+                recorder.field_index["p_imitation"]
+            alpha, beta = c.causal.alpha, c.causal.beta
+            if kept.size and kept[-1] - kept[0] == kept.size - 1:  # consecutive: in place
+                held = slice(kept[0], kept[-1] + 1)
+                causal.imitation_probability(f[held, a], alpha, beta, out=f[held, p])
+            elif kept.size:
+                f[kept, p] = causal.imitation_probability(f[kept, a], alpha, beta)
         recorder.commit(steps, slots, dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True)))

@@ -13,6 +13,8 @@ import os
 
 import numpy as np
 
+from . import causal, random
+
 # With Intel's SVML installed (the icc_rt package) numba may vectorise libm calls with SVML, which
 # rounds differently; the compiled step's cos must be libm's, as numpy's (read when numba loads).
 os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
@@ -52,11 +54,10 @@ def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, effici
         t = vi + offsets[k]
         d = g + (vl - t) * horizon
         s = safety_base / max(d, 1.0) if finite else 0.0
-        v_avg = (rest + t) / n
-        e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
+        total = rest + t  # rewards.trial_speed_ratio
+        e = efficiency_base * (n * t / total if total > 0 else 1.0)
         c = penalty if d + length < d_safe else 0.0
-        total = s + e + c + ex
-        score[k] = total if (t >= v_min and t <= v_max) else -np.inf
+        score[k] = (s + e + c + ex) if (t >= v_min and t <= v_max) else -np.inf
     best = 0
     for k in range(1, offsets.size):
         if score[k] > score[best]:
@@ -246,18 +247,24 @@ def _run_stream_py(head, run, step):
 _run_stream = _jit(_run_stream_py, inline="always")
 
 
+def _unit_py(z):
+    """cegt.random.uniform of 64 hashed bits: their top 53 as a fraction of 2^53."""
+    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
+
+
+_unit = _jit(_unit_py, inline="always")
+
+
 def _uniform_of_py(stream, vehicle, draw):
     """cegt.random.uniform of one vehicle from its run's stream (see _run_stream)."""
-    z = _mix(_mix(stream ^ np.uint64(vehicle)) ^ np.uint64(draw))
-    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
+    return _unit(_mix(_mix(stream ^ np.uint64(vehicle)) ^ np.uint64(draw)))
 
 
 _uniform_of = _jit(_uniform_of_py, inline="always")
 
 
-def _uniform_grid(seed, purpose, runs, steps, n, draw):
-    """cegt.random.uniform on the (steps, runs, vehicles) grid: the same hash chain."""
-    out = np.empty((steps.size, runs.size, n))
+def _uniform_grid(seed, purpose, runs, steps, n, draw, out):
+    """cegt.random.uniform on the (steps, runs, vehicles) grid `out`: the same hash chain."""
     head = _mix(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
     for t in range(steps.size):
         for b in range(runs.size):
@@ -270,15 +277,79 @@ def _uniform_grid(seed, purpose, runs, steps, n, draw):
 _uniform_grid_compiled = _jit(_uniform_grid)
 
 
-def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
-                 draw: int = 0) -> np.ndarray:
-    """Uniforms of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step."""
-    one = np.ndim(steps) == 0
-    out = _uniform_grid_compiled(np.uint64(seed), np.uint64(purpose),
-                                 np.ascontiguousarray(runs, dtype=np.int64),
-                                 np.atleast_1d(np.asarray(steps, dtype=np.int64)), np.int64(n),
-                                 np.int64(draw))
+def _grid_args(runs, steps, n, out):
+    """The arguments common to the grid kernels, and whether `steps` was a single step."""
+    steps_ = np.atleast_1d(np.asarray(steps, dtype=np.int64))
+    runs_ = np.ascontiguousarray(runs, dtype=np.int64)
+    if out is None:
+        out = np.empty((steps_.size, runs_.size, n))
+    return runs_, steps_, np.int64(n), out, np.ndim(steps) == 0
+
+
+def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int, draw: int = 0,
+                 out: np.ndarray | None = None) -> np.ndarray:
+    """Uniforms of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
+    `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
+    runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
+    _uniform_grid_compiled(np.uint64(seed), np.uint64(purpose), runs, steps_, n, np.int64(draw),
+                           out)
     return out[0] if one else out
+
+
+_log = _jit(random.log_positive, inline="always")
+_cos_2pi = _jit(random.cos_2pi, inline="always")
+
+
+def _normal_grid(seed, purpose, runs, steps, n, out):
+    """cegt.random.normal on the (steps, runs, vehicles) grid `out`. Two passes over one array:
+    each draw's hash key (its run's stream and vehicle, as bits), then the uniforms and
+    Box-Muller of every key in one branch-free loop that the compiler vectorises."""
+    keys = out.reshape(-1).view(np.uint64)
+    m = 0
+    head = _mix(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
+    for t in range(steps.size):
+        for b in range(runs.size):
+            stream = _run_stream(head, runs[b], steps[t])
+            for i in range(n):
+                keys[m] = stream ^ np.uint64(i)
+                m += 1
+    for k in range(keys.size):  # in place, so the loop reads and writes one array
+        z = _mix(keys[k])
+        u1, u2 = _unit(_mix(z ^ np.uint64(0))), _unit(_mix(z ^ np.uint64(1)))
+        keys[k] = np.float64(np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)).view(np.uint64)
+    return out
+
+
+_normal_grid_compiled = _jit(_normal_grid)
+
+
+def normal_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
+                out: np.ndarray | None = None) -> np.ndarray:
+    """Normals of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
+    `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
+    runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
+    _normal_grid_compiled(np.uint64(seed), np.uint64(purpose), runs, steps_, n, out)
+    return out[0] if one else out
+
+
+def _imitation_threshold(u, alpha, beta):
+    """causal.imitation_threshold (beta != 0) in place over a grid of strategy draws."""
+    flat = u.reshape(-1)
+    for k in range(flat.size):
+        r = flat[k]
+        logit = _log(r / (1.0 - r)) if r > 0.0 else -np.inf
+        flat[k] = logit / beta + alpha
+    return u
+
+
+_imitation_threshold_compiled = _jit(_imitation_threshold)
+
+
+def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
+    """causal.imitation_threshold of the draws u, overwriting them."""
+    if beta == 0:
+        return causal.imitation_threshold(u, alpha, beta)
+    return _imitation_threshold_compiled(u, float(alpha), float(beta))
 
 
 def _vicinity_py(s, by_s, reward, radius, period, wanted, out):

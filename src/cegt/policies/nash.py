@@ -24,7 +24,7 @@ import numpy as np
 
 from ..config import Config
 from ..random import Draws
-from ..rewards import trial_terms
+from ..rewards import speed_ratio, trial_terms
 from ..road import gather
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 
@@ -52,7 +52,7 @@ def selfish_payoff(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_self
     that trial in place. The weights are a driving style (Hang et al. 2020); a player's true style
     is (1, 1), which is the step reward without its cooperation and causal terms. Shapes broadcast.
     """
-    terms = trial_terms(config, gap, v_leader, v_self, v_avg)
+    terms = trial_terms(config, gap, v_leader, v_self, speed_ratio(v_self, v_avg))
     return w_safety * terms["safety"] + w_efficiency * terms["efficiency"] + terms["collision"]
 
 
