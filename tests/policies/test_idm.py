@@ -261,3 +261,13 @@ def test_case2_lane_changer_changes_when_safe():
     assert (av3.lane_changes >= 1).mean() >= 0.9
     assert (vehicles[vehicles.vehicle != 3].lane_changes == 0).all()
     assert results.runs.collisions.sum() == 0
+
+
+def test_integral_exponent_is_repeated_squaring():
+    """delta = 4 by IEEE products (the same bits on every machine), within an ulp or two of pow."""
+    x = np.random.default_rng(4).random(100_000) * 1.2
+    four = idm.power(x, 4.0)
+    assert np.array_equal(four, (x * x) * (x * x))
+    assert np.max(np.abs(four - x ** 4.0) / np.spacing(x ** 4.0)) <= 2.0
+    assert np.array_equal(idm.power(x, 1.0), x) and np.array_equal(idm.power(x, 0.0), np.ones_like(x))
+    assert np.array_equal(idm.power(x, 2.5), x ** 2.5)  # not integral: numpy's power

@@ -25,6 +25,21 @@ from .base import Decision, DecisionKind, Observation, register
 CONTACT_GAP = 1e-3  # m: gaps s <= 0 (contact) are evaluated at this gap, a finite maximal braking
 
 
+def power(x: np.ndarray, exponent: float) -> np.ndarray:
+    """x ** exponent; an integral exponent (IDM's delta = 4) by repeated squaring, IEEE products
+    that are the same on every machine (numpy's power is SVML's or libm's by instruction set)."""
+    k = float(exponent)
+    if not (k.is_integer() and 0 <= k <= 64):
+        return np.asarray(x) ** exponent
+    result, base, k = np.ones_like(np.asarray(x, dtype=float)), np.asarray(x, dtype=float), int(k)
+    while k:
+        if k & 1:
+            result = result * base
+        base = base * base
+        k >>= 1
+    return result
+
+
 def desired_gap(v: np.ndarray, dv: np.ndarray, p: IDMParams) -> np.ndarray:
     """s*(v, dv) = s0 + max(0, v T + v dv / (2 sqrt(a b))) in m (Treiber 2000 with s1 = 0).
 
@@ -42,7 +57,7 @@ def acceleration(v: np.ndarray, gap: np.ndarray, v_leader: np.ndarray, p: IDMPar
     s <= 0 (contact) is evaluated at CONTACT_GAP, a large finite braking that the simulator clips
     to a_min, instead of the NaN or sign flip the formula gives there.
     """
-    free = 1.0 - (np.maximum(v, 0.0) / p.desired_speed) ** p.delta
+    free = 1.0 - power(np.maximum(v, 0.0) / p.desired_speed, p.delta)
     led = np.isfinite(gap)
     s = np.where(led, np.maximum(gap, CONTACT_GAP), 1.0)
     s_star = desired_gap(v, v - np.where(led, v_leader, v), p)
@@ -55,7 +70,7 @@ def equilibrium_gap(v: np.ndarray, p: IDMParams) -> np.ndarray:
 
     Setting a = 0 with dv = 0 in the IDM equation; s_e -> s0 + v T far below v0.
     """
-    return desired_gap(v, np.zeros_like(v), p) / np.sqrt(1.0 - (v / p.desired_speed) ** p.delta)
+    return desired_gap(v, np.zeros_like(v), p) / np.sqrt(1.0 - power(v / p.desired_speed, p.delta))
 
 
 def mobil_incentive(a_c: np.ndarray, a_c_new: np.ndarray, a_n: np.ndarray, a_n_new: np.ndarray,
