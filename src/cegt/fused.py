@@ -5,8 +5,8 @@ costs microseconds of dispatch, which at a few vehicles per run is most of the s
 step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; SPEC.md 6 for lane-change starts) runs as one
 compiled loop over runs, in the same order of IEEE operations as its numpy twin (sums over vehicles
 follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
-(tests/test_fused.py). What depends on the draws alone is made for a block of steps beforehand: the normal draws
-(kernels.normal_grid, one vectorised loop) and the imitation thresholds on A_causal
+(tests/test_fused.py). What depends on the draws alone is made for a block of steps beforehand:
+the normal draws (kernels.normal_grid, one vectorised loop) and the imitation thresholds on A_causal
 (causal.imitation_threshold, the form of eq. 17 both paths decide with); the recorded P_imitation
 (numpy's tanh) is made afterwards.
 

@@ -16,7 +16,8 @@ import numpy as np
 from . import causal, random
 
 # With Intel's SVML installed (the icc_rt package) numba may vectorise libm calls with SVML, which
-# rounds differently; the compiled step's cos must be libm's, as numpy's (read when numba loads).
+# rounds differently. The kernels call no libm function but sqrt (correctly rounded either way);
+# this keeps it so should one be added (read when numba loads).
 os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
 try:
     import numba
