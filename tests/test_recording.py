@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from importlib import import_module
 
+import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
@@ -82,3 +83,34 @@ def test_record_every_on_the_command_line(tmp_path):
     assert cegt.load_results(tmp_path / "b").trajectories.empty
     assert main(["simulate", "--record-every", "-1", "--out", str(tmp_path / "c")]) == 2
     assert not (tmp_path / "c").exists()
+
+
+def test_storage_is_reused_only_once_nothing_refers_to_it():
+    shape = (3, 7, 5)  # a shape no other test records
+    first = engine.reusable_empty(shape)
+    key, view = id(first), first[1:]  # (the pool holds `first`, so its id stays its own)
+    del first
+    assert id(engine.reusable_empty(shape)) != key  # its view is alive
+    del view
+    assert id(engine.reusable_empty(shape, np.int64)) != key  # another dtype
+    assert id(engine.reusable_empty(shape)) == key
+
+
+def test_batches_in_reused_storage_give_the_same_results():
+    """The second batch of a shape writes into the first one's storage once that is released,
+    and must not touch a batch that is still held."""
+    from cegt.api import resolve_config
+    from cegt.policies import make_policy
+
+    config = resolve_config("case2", "cegt", 6, 0, 3.0, [])
+    policy, runs = make_policy("cegt", config), np.arange(6)
+    first = engine.simulate_batch(config, policy, 0, runs)
+    held = {k: v.copy() for k, v in first.trajectories.items()}
+    second = engine.simulate_batch(config, policy, 0, runs + 6)  # while `first` is held
+    for name, values in held.items():
+        assert np.array_equal(first.trajectories[name], values, equal_nan=True), name
+    del first
+    again = engine.simulate_batch(config, policy, 0, runs)  # into released storage
+    for name, values in held.items():
+        assert np.array_equal(again.trajectories[name], values, equal_nan=True), name
+    assert second.trajectories["x"].shape == again.trajectories["x"].shape

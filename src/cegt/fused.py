@@ -24,6 +24,7 @@ from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of, numba
 from .policies.base import DecisionKind, trial_offsets
 from .random import Purpose
+from .simulate import reusable_empty
 
 ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
@@ -474,8 +475,8 @@ class Loop:
         """Advance `count` steps in one compiled call, recording them through `recorder`."""
         c, b, n = self.config, *self.x.shape
         steps = np.arange(self.step_index + 1, self.step_index + count + 1)
-        if self.draws is None:  # the draws of a block, made in place: fresh memory costs faults
-            self.draws = np.empty((3 if self.cegt else 1, BLOCK, b, n))
+        if self.draws is None:  # the draws of a block, made in place (fresh memory costs faults)
+            self.draws = reusable_empty((3 if self.cegt else 1, BLOCK, b, n))
         imitation_noise = kernels.normal_grid(self.seed, int(Purpose.IMITATION_NOISE), self.runs,
                                               steps, n, out=self.draws[0, :count])
         if self.cegt:

@@ -11,6 +11,8 @@ One step, from state t to t+1:
 
 from __future__ import annotations
 
+import sys
+import threading
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -271,6 +273,31 @@ def field_dtype(name: str):
     return _NARROW.get(name, np.int64) if name in INT_FIELDS else np.float64
 
 
+POOL_BYTES = 1 << 28  # at most this much storage of released batches is kept for the next ones
+_pool: list[np.ndarray] = []
+_pool_lock = threading.Lock()
+
+
+def reusable_empty(shape: tuple[int, ...], dtype=np.float64) -> np.ndarray:
+    """np.empty(shape, dtype), reusing the storage of an earlier batch once nothing refers to it.
+
+    Fresh memory costs a page fault and the kernel's zeroing per page, a tenth of a Case 1 batch
+    (80 MB recorded); a study runs batch after batch of one shape, each released before the next.
+    An array is free when only the pool holds it (no recorder, result or view of it); the lock
+    makes taking one atomic between threads. The newest arrays are kept, up to POOL_BYTES."""
+    dtype = np.dtype(dtype)
+    with _pool_lock:
+        for array in _pool:
+            if array.shape == tuple(shape) and array.dtype == dtype and sys.getrefcount(array) == 3:
+                return array  # 3: the pool's list, the loop variable and getrefcount's argument
+        array = np.empty(shape, dtype)
+        if array.nbytes <= POOL_BYTES:
+            _pool.append(array)
+            while sum(a.nbytes for a in _pool) > POOL_BYTES:
+                _pool.pop(0)
+        return array
+
+
 _FLOAT_AT = {name: k for k, name in enumerate(FLOAT_FIELDS)}
 _INT_AT = {name: k for k, name in enumerate(INT_FIELDS)}
 
@@ -297,8 +324,8 @@ class Recorder:
         rows = STREAM_BLOCK_ROWS if block_rows is None else block_rows
         size = max(1, rows // max(shape[0] * shape[1], 1)) if sink else max(kept.size, 1)
         self.scratch_slot = min(size, max(kept.size, 1))
-        self.floats = np.empty((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
-        self.ints = np.empty((self.scratch_slot + 1, len(INT_FIELDS), *shape), dtype=np.int64)
+        self.floats = reusable_empty((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
+        self.ints = reusable_empty((self.scratch_slot + 1, len(INT_FIELDS), *shape), np.int64)
         self.held: list[int] = []  # steps in the block, in order
         self.rows: list[dict[str, np.ndarray]] = []  # per-step fields, blocks of (steps, runs)
         self.totals = metrics.Totals(shape, config.metrics.ttc_threshold)
