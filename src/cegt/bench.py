@@ -1,7 +1,9 @@
 """`cegt bench`: vehicle-steps per second and peak memory of the engine, with two references.
 
 Each case runs in a fresh subprocess, so its peak resident memory is its own; the time is the
-median over repetitions of the simulation alone (start-up, compilation and tables excluded). The
+median over repetitions of the simulation alone (start-up, compilation and tables excluded; each
+repetition's time is listed too: the first of a process pays for fresh memory, later ones reuse
+the storage a released batch leaves, as a long study does, simulate.reusable_empty). The
 references, measured in the same invocation: the literal per-vehicle implementation of the tests
 (`tests/reference.py`, when the source tree is present) and SUMO's own Krauss model driving the
 same road and vehicle count through libsumo (when the extra `cegt[sumo]` is installed).
@@ -125,6 +127,7 @@ def measure(case: Case) -> dict:
     from . import kernels
 
     return {**asdict(case), "seconds": round(seconds, 9),  # ns: the throughput below is exact to it
+            "repetition_seconds": [round(t, 6) for t in times],  # in order: the first pays faults
             "vehicle_steps_per_s": round(vehicle_steps / seconds, 1),
             "peak_rss_mb": round(peak, 1), "kernels": "numba" if kernels.enabled() else "numpy",
             **({"note": note} if note else {})}
