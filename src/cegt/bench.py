@@ -37,7 +37,9 @@ class Case:
 
 
 def cases(quick: bool = False) -> list[Case]:
-    reps = 1 if quick else 3
+    # Five: the first of a process pays for fresh memory, and on a shared host any one can be
+    # slowed by other tenants; the median of five stands both.
+    reps = 1 if quick else 5
     runs = 200 if quick else 1000
     sizes = (100, 1000) if quick else (100, 1000, 10000)
     out = [Case("case1", p, 4, runs, 100, reps) for p in POLICIES]
