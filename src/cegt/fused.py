@@ -501,13 +501,10 @@ class Loop:
                            t.any_below, t.imitation, t.evolutionary, t.events_vehicle)
         self.step_index += count
         if self.cegt:  # P_imitation of the kept steps (eq. 17), from their A_causal
-            kept = slots[slots < recorder.scratch_slot]
-            f, a, p = recorder.floats, recorder.field_index["a_causal"], \
-                recorder.field_index["p_imitation"]
-            alpha, beta = c.causal.alpha, c.causal.beta
-            if kept.size and kept[-1] - kept[0] == kept.size - 1:  # consecutive: in place
-                held = slice(kept[0], kept[-1] + 1)
-                causal.imitation_probability(f[held, a], alpha, beta, out=f[held, p])
-            elif kept.size:
-                f[kept, p] = causal.imitation_probability(f[kept, a], alpha, beta)
+            kept = slots[slots < recorder.scratch_slot]  # consecutive (Recorder.reserve)
+            if kept.size:
+                held, at = slice(kept[0], kept[-1] + 1), recorder.field_index
+                causal.imitation_probability(recorder.floats[held, at["a_causal"]], c.causal.alpha,
+                                             c.causal.beta,
+                                             out=recorder.floats[held, at["p_imitation"]])
         recorder.commit(steps, slots, dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True)))

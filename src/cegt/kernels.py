@@ -256,17 +256,25 @@ def _unit_py(z):
 _unit = _jit(_unit_py, inline="always")
 
 
+def _draw_of_py(key, draw):
+    """Draw `draw` of a vehicle whose hash chain so far is `key` = _mix(stream ^ vehicle)."""
+    return _unit(_mix(key ^ np.uint64(draw)))
+
+
+_draw_of = _jit(_draw_of_py, inline="always")
+
+
 def _uniform_of_py(stream, vehicle, draw):
     """cegt.random.uniform of one vehicle from its run's stream (see _run_stream)."""
-    return _unit(_mix(_mix(stream ^ np.uint64(vehicle)) ^ np.uint64(draw)))
+    return _draw_of(_mix(stream ^ np.uint64(vehicle)), draw)
 
 
 _uniform_of = _jit(_uniform_of_py, inline="always")
 
 
-def _uniform_grid(seed, purpose, runs, steps, n, draw, out):
-    """cegt.random.uniform on the (steps, runs, vehicles) grid `out`: the same hash chain."""
-    head = _mix(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
+def _uniform_grid(head, runs, steps, n, draw, out):
+    """cegt.random.uniform on the (steps, runs, vehicles) grid `out`: the same hash chain from
+    `head` (stream_head)."""
     for t in range(steps.size):
         for b in range(runs.size):
             stream = _run_stream(head, runs[b], steps[t])
@@ -292,8 +300,7 @@ def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int, draw:
     """Uniforms of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
     `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
     runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
-    _uniform_grid_compiled(np.uint64(seed), np.uint64(purpose), runs, steps_, n, np.int64(draw),
-                           out)
+    _uniform_grid_compiled(stream_head(seed, purpose), runs, steps_, n, np.int64(draw), out)
     return out[0] if one else out
 
 
@@ -301,13 +308,12 @@ _log = _jit(random.log_positive, inline="always")
 _cos_2pi = _jit(random.cos_2pi, inline="always")
 
 
-def _normal_grid(seed, purpose, runs, steps, n, out):
-    """cegt.random.normal on the (steps, runs, vehicles) grid `out`. Two passes over one array:
-    each draw's hash key (its run's stream and vehicle, as bits), then the uniforms and
-    Box-Muller of every key in one branch-free loop that the compiler vectorises."""
+def _normal_grid(head, runs, steps, n, out):
+    """cegt.random.normal on the (steps, runs, vehicles) grid `out`, from `head` (stream_head).
+    Two passes over one array: each draw's hash key (its run's stream and vehicle, as bits), then
+    the uniforms and Box-Muller of every key in one branch-free loop that the compiler vectorises."""
     keys = out.reshape(-1).view(np.uint64)
     m = 0
-    head = _mix(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
     for t in range(steps.size):
         for b in range(runs.size):
             stream = _run_stream(head, runs[b], steps[t])
@@ -316,7 +322,7 @@ def _normal_grid(seed, purpose, runs, steps, n, out):
                 m += 1
     for k in range(keys.size):  # in place, so the loop reads and writes one array
         z = _mix(keys[k])
-        u1, u2 = _unit(_mix(z ^ np.uint64(0))), _unit(_mix(z ^ np.uint64(1)))
+        u1, u2 = _draw_of(z, 0), _draw_of(z, 1)
         keys[k] = np.float64(np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)).view(np.uint64)
     return out
 
@@ -329,7 +335,7 @@ def normal_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
     """Normals of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
     `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
     runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
-    _normal_grid_compiled(np.uint64(seed), np.uint64(purpose), runs, steps_, n, out)
+    _normal_grid_compiled(stream_head(seed, purpose), runs, steps_, n, out)
     return out[0] if one else out
 
 

@@ -127,10 +127,16 @@ class Draws:
         self._run = np.asarray(runs, dtype=np.int64)[:, None]
         self._vehicle = np.arange(n_vehicles, dtype=np.int64)[None, :]
 
+    def _compiled(self) -> bool:
+        """Whether the compiled grids make this step's draws (they take unsigned coordinates)."""
+        from . import kernels
+
+        return kernels.enabled() and self.step >= 0 and self.seed >= 0
+
     def uniform(self, purpose: Purpose, draw: int = 0) -> np.ndarray:
         from . import kernels
 
-        if kernels.enabled() and self.step >= 0 and self.seed >= 0:
+        if self._compiled():
             return kernels.uniform_grid(self.seed, int(purpose), self._run[:, 0], self.step,
                                         self._vehicle.shape[1], draw)
         return uniform(self.seed, self._run, self.step, self._vehicle, purpose, draw)
@@ -139,7 +145,7 @@ class Draws:
         """N(0, 1) by Box-Muller, as `normal`."""
         from . import kernels
 
-        if kernels.enabled() and self.step >= 0 and self.seed >= 0:
+        if self._compiled():
             return kernels.normal_grid(self.seed, int(purpose), self._run[:, 0], self.step,
                                        self._vehicle.shape[1])
         return box_muller(self.uniform(purpose, 0), self.uniform(purpose, 1))
