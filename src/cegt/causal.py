@@ -152,7 +152,8 @@ def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     if beta == 0:
         return np.where(u < 0.5, -np.inf, np.inf)
     logit = np.where(u > 0.0, log_positive(u / (1.0 - u)), -np.inf)
-    return logit / beta + alpha
+    with np.errstate(over="ignore"):  # a tiny beta: +-inf, always or never imitate
+        return logit / beta + alpha
 
 
 def effectiveness(step_reward: np.ndarray, cm: float, c_bar: np.ndarray,
