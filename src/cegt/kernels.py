@@ -55,8 +55,8 @@ def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, effici
         t = vi + offsets[k]
         d = g + (vl - t) * horizon
         s = safety_base / max(d, 1.0) if finite else 0.0
-        total = rest + t  # rewards.trial_speed_ratio
-        e = efficiency_base * (n * t / total if total > 0 else 1.0)
+        v_avg = (rest + t) / n
+        e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
         c = penalty if d + length < d_safe else 0.0
         score[k] = (s + e + c + ex) if (t >= v_min and t <= v_max) else -np.inf
     best = 0

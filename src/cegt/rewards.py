@@ -29,15 +29,6 @@ def speed_ratio(v_self: np.ndarray, v_avg: np.ndarray) -> np.ndarray:
         return np.where(v_avg > 0, v_self / np.where(v_avg > 0, v_avg, 1.0), 1.0)
 
 
-def trial_speed_ratio(v_trial: np.ndarray, others: np.ndarray, n: int) -> np.ndarray:
-    """v_i / v_avg of eq. 12 at a trial speed, with v_avg = (others + v_trial) / n the mean speed
-    with the trial in place: n v_trial / (others + v_trial), one division instead of two (the
-    mutation step divides for each of its 41 trials); 1 when v_avg = 0."""
-    total = others + v_trial
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(total > 0, n * v_trial / np.where(total > 0, total, 1.0), 1.0)
-
-
 def efficiency(v_self: np.ndarray, v_avg: np.ndarray, base: float) -> np.ndarray:
     """R_efficiency = R_efficiency_base * v_i / v_avg (eq. 12); the ratio is 1 when v_avg = 0."""
     return base * speed_ratio(v_self, v_avg)
@@ -61,9 +52,9 @@ def trial_terms(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_trial: 
                 ratio: np.ndarray) -> dict[str, np.ndarray]:
     """The speed-dependent terms of the step reward of a vehicle choosing `v_trial`.
 
-    R_safety at the predicted gap, R_efficiency from `ratio` = v_trial / v_avg (speed_ratio or
-    trial_speed_ratio), plus the collision penalty if the predicted gap means contact (the step
-    reward includes P_collision for a colliding pair, so a trial that collides is scored with it).
+    R_safety at the predicted gap, R_efficiency from `ratio` = v_trial / v_avg (speed_ratio),
+    plus the collision penalty if the predicted gap means contact (the step reward includes
+    P_collision for a colliding pair, so a trial that collides is scored with it).
     """
     r = config.rewards
     d = predicted_gap(gap, v_leader, v_trial, r.safety_horizon)

@@ -15,7 +15,7 @@ import numpy as np
 from .. import causal, kernels
 from ..config import Config
 from ..random import Draws, Purpose
-from ..rewards import trial_speed_ratio, trial_terms
+from ..rewards import speed_ratio, trial_terms
 from ..road import gather, period_of, wrap
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 
@@ -96,9 +96,10 @@ def imitate(obs: Observation, config: Config, noise: np.ndarray) -> np.ndarray:
 def score_trials(obs: Observation, config: Config, trials: np.ndarray,
                  a_causal: np.ndarray) -> np.ndarray:
     """Full step reward of each trial speed (B, N, K); -inf outside [v_min, v_max] (eq. 24)."""
-    others = obs.v.sum(axis=1)[:, None, None] - obs.v[..., None]
+    n = obs.shape[1]
+    v_avg = (obs.v.sum(axis=1)[:, None, None] - obs.v[..., None] + trials) / n
     terms = trial_terms(config, obs.gap[..., None], obs.v_leader[..., None], trials,
-                        trial_speed_ratio(trials, others, obs.shape[1]))
+                        speed_ratio(trials, v_avg))
     score = (terms["safety"] + terms["efficiency"] + terms["collision"]
              + (obs.cooperation + a_causal)[..., None])
     feasible = (trials >= config.dynamics.v_min) & (trials <= config.dynamics.v_max)
