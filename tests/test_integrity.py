@@ -156,7 +156,19 @@ def test_config_is_read_as_data_only(tmp_path):
     config = cegt.scenarios.resolve(str(path))
     assert config.scenario.description.startswith("__import__")
     assert not (tmp_path / "pwned").exists() and not Path("pwned").exists()
-    path.write_text('[run]\npolicies = ["cegt.policies.cegt:CEGT"]\n')
+    # A driver named as code (docs/policies.md) is text until a simulation loads it: reading
+    # the file imports nothing.
+    (tmp_path / "sneaky_driver.py").write_text("open('pwned', 'w').close()\nclass D: pass\n")
+    path.write_text('[run]\npolicies = ["sneaky_driver:D"]\n')
+    import sys
+    sys.path.insert(0, str(tmp_path))
+    try:
+        config = cegt.scenarios.resolve(str(path))
+        assert config.run.policies == ("sneaky_driver:D",) and "sneaky_driver" not in sys.modules
+        assert not Path("pwned").exists()
+    finally:
+        sys.path.remove(str(tmp_path))
+    path.write_text('[run]\npolicies = ["__import__(\'os\')"]\n')
     with pytest.raises(cegt.ConfigError, match="run.policies"):
         cegt.scenarios.resolve(str(path))
 

@@ -17,7 +17,10 @@ from typing import Any, get_type_hints
 
 import tomli_w
 
-POLICY_NAMES = ("cegt", "egt", "nash", "stackelberg", "idm")
+POLICY_NAMES = ("cegt", "egt", "nash", "stackelberg", "idm")  # the built-in drivers
+ENTRY_POINT_GROUP = "cegt.policies"  # where installed packages register their own drivers
+# A driver given as code: `package.module:Factory` (dotted identifiers on both sides).
+_CODE_NAME = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 
 
 class ConfigError(ValueError):
@@ -161,13 +164,34 @@ class Mobil:
 
 @dataclass(frozen=True)
 class Run:
-    policies: tuple[str, ...] = _f(("cegt",), choices=POLICY_NAMES, doc="policies to run")
+    policies: tuple[str, ...] = _f(("cegt",), "driver",
+                                   doc="policies to compare on common runs: built-in (cegt, egt, "
+                                       "nash, stackelberg, idm), package.module:Factory or an "
+                                       "entry point of group cegt.policies (docs/policies.md)")
     runs: int = _f(10, "runs", ge=1, doc="Monte-Carlo runs")
     seed: int = _f(0, "", ge=0, le=2**63 - 1,
                    doc="seed; run r depends only on (configuration, seed, r)")
     record_every: int = _f(1, "steps", ge=0,
                            doc="keep the trajectories of every K-th step (0: per-run and "
                                "per-vehicle summaries only; the summaries always use every step)")
+
+
+@dataclass(frozen=True)
+class Drivers:
+    """Who drives which vehicle (docs/policies.md). The defaults (share 1, nothing assigned): the
+    policy under test drives every vehicle, as a run always did."""
+
+    assign: tuple[str, ...] = _f((), "AV=driver",
+                                 doc="fixed drivers: 'AV=driver' or 'AV-AV=driver' (AV numbers "
+                                     "1-based), e.g. '3-4=idm' or '1=mypkg.mod:Factory'; the same "
+                                     "in every policy comparison")
+    share: float = _f(1.0, "", ge=0, le=1,
+                      doc="share of the other vehicles driven by the policy under test: "
+                          "round(share * others) per run (half up), which ones drawn from (seed, "
+                          "run)")
+    background: str = _f("idm", "driver",
+                         doc="driver of the other vehicles the share leaves ('' for none: then "
+                             "share must be 1)")
 
 
 @dataclass(frozen=True)
@@ -189,6 +213,7 @@ class Config:
     idm: IDM = field(default_factory=IDM)
     mobil: Mobil = field(default_factory=Mobil)
     run: Run = field(default_factory=Run)
+    drivers: Drivers = field(default_factory=Drivers)
 
     @property
     def n_steps(self) -> int:
@@ -333,6 +358,9 @@ def validate(config: Config) -> Config:
                           f"{', '.join(POLICY_NAMES)}")
     if len(set(config.run.policies)) != len(config.run.policies):
         raise ConfigError(f"run.policies = {list(config.run.policies)}: a policy is named twice")
+    for k, name in enumerate(config.run.policies):
+        check_driver_name(f"run.policies[{k}]", name)
+    _check_drivers(config.drivers, veh.n_vehicles)
     if dyn.dt > dyn.duration:
         raise ConfigError(f"dynamics.dt = {dyn.dt!r}: must be <= dynamics.duration = "
                           f"{dyn.duration!r} (at least one step)")
@@ -343,6 +371,74 @@ def validate(config: Config) -> Config:
     if road.periodic:
         _check_ring(config)
     return config
+
+
+def driver_problem(name: str) -> str | None:
+    """Why `name` cannot name a driver, or None: a built-in, `package.module:Factory` (checked as
+    text only: reading a configuration never imports code) or an installed entry point of group
+    `cegt.policies` (its metadata only is read). `policies.registry.resolve` loads it."""
+    if name in POLICY_NAMES or _CODE_NAME.match(name):
+        return None
+    if ":" not in name and name in entry_point_names():
+        return None
+    installed = ", ".join(entry_point_names()) or "none installed"
+    return (f"unknown driver; allowed: {', '.join(POLICY_NAMES)}, package.module:Factory or an "
+            f"entry point of group {ENTRY_POINT_GROUP} ({installed})")
+
+
+def entry_point_names() -> tuple[str, ...]:
+    """Names of the drivers installed packages register in group `cegt.policies`."""
+    from importlib.metadata import entry_points
+
+    return tuple(sorted({ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}))
+
+
+def check_driver_name(where: str, name: str) -> None:
+    problem = driver_problem(name)
+    if problem is not None:
+        raise ConfigError(f"{where} = {name!r}: {problem}")
+
+
+_ASSIGN = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?=\s*(\S+)\s*$")
+
+
+def parse_assign(entries: tuple[str, ...], n_vehicles: int) -> tuple[tuple[int, int, str], ...]:
+    """`drivers.assign` as (first AV, last AV, driver), AV numbers 1-based, or ConfigError naming
+    the entry: a malformed entry, an AV outside 1..n_vehicles, a vehicle assigned twice."""
+    out, owner = [], {}
+    for k, text in enumerate(entries):
+        where = f"drivers.assign[{k}] = {text!r}"
+        m = _ASSIGN.match(text)
+        if m is None:
+            raise ConfigError(f"{where}: must be 'AV=driver' or 'AV-AV=driver', e.g. '3-4=idm'")
+        first, last = int(m.group(1)), int(m.group(2) or m.group(1))
+        if not 1 <= first <= last <= n_vehicles:
+            raise ConfigError(f"{where}: AV numbers must be 1 <= first <= last <= "
+                              f"vehicles.n_vehicles = {n_vehicles}")
+        for av in range(first, last + 1):
+            if av in owner:
+                raise ConfigError(f"{where}: AV {av} is already assigned by drivers.assign"
+                                  f"[{owner[av]}]")
+            owner[av] = k
+        problem = driver_problem(m.group(3))
+        if problem is not None:
+            raise ConfigError(f"{where}: driver {m.group(3)!r}: {problem}")
+        out.append((first, last, m.group(3)))
+    return tuple(out)
+
+
+def _check_drivers(drivers: Drivers, n_vehicles: int) -> None:
+    parse_assign(drivers.assign, n_vehicles)
+    if drivers.background:
+        check_driver_name("drivers.background", drivers.background)
+    elif drivers.share < 1:
+        raise ConfigError(f"drivers.background = '': must name a driver when drivers.share = "
+                          f"{drivers.share!r} < 1 leaves vehicles to it")
+
+
+def mixes(config: Config) -> bool:
+    """Whether a run has more than the policy under test driving (a `drivers` entry or share)."""
+    return bool(config.drivers.assign) or config.drivers.share < 1
 
 
 def ring_length(n_vehicles: int, n_lanes: int, density: float) -> float:

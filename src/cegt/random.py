@@ -31,6 +31,7 @@ class Purpose(IntEnum):
     LANE_CHANGE = 7
     STYLE_ERROR = 8
     INIT_LANE = 9
+    DRIVER = 10  # which vehicles the policy under test drives in a mix (drivers.share)
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
