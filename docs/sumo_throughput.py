@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from cegt.api import resolve_config
-from cegt.policies.base import make_policy
+from cegt.policies import make_policy
 from cegt.sumo import bridge
 from cegt.sumo.bridge import Options, Timing, load_libsumo, run_batch
 

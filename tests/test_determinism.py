@@ -11,7 +11,7 @@ import pytest
 
 import cegt
 from cegt.config import POLICY_NAMES
-from cegt.policies.base import REGISTRY, make_policy
+from cegt.policies import REGISTRY, make_policy
 from cegt.results import TABLES
 from cegt.state import initial_state
 

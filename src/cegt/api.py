@@ -10,8 +10,8 @@ from typing import Iterable
 import numpy as np
 
 from . import scenarios
-from .config import POLICY_NAMES, Config, ConfigError, apply_overrides, validate
-from .policies import make_policy
+from .config import Config, ConfigError, apply_overrides, validate
+from .policies import make_policy, registry
 from .results import FolderWriter, Results, concat, tables, version
 from .simulate import kept_steps, simulate_batch
 
@@ -27,8 +27,7 @@ def resolve_config(scenario: str | Config = "case1", policies: str | Iterable[st
         names = tuple(p.strip() for p in policies.split(",")) if isinstance(policies, str) \
             else tuple(policies)
         for name in names:
-            if name not in POLICY_NAMES:
-                raise ConfigError(f"policy {name!r}: unknown; allowed: {', '.join(POLICY_NAMES)}")
+            registry.resolve(name, what="policy")
         if len(set(names)) != len(names):
             raise ConfigError(f"policy list {','.join(names)}: a policy is named twice")
         run = dataclasses.replace(run, policies=names)
@@ -40,7 +39,9 @@ def resolve_config(scenario: str | Config = "case1", policies: str | Iterable[st
     if duration is not None:
         config = dataclasses.replace(config, dynamics=dataclasses.replace(config.dynamics,
                                                                           duration=duration))
-    return validate(config)
+    config = validate(config)
+    registry.check(config)  # every driver named loads, before anything runs or is written
+    return config
 
 
 def run_indices(config: Config) -> np.ndarray:
@@ -59,7 +60,8 @@ def simulate(scenario: str | Config = "case1", policies: str | Iterable[str] | N
     simulated step of a batch with the number of vehicle-steps done. With `out`, the results
     folder is written while simulating: trajectories are streamed to out/trajectories.parquet in
     row groups, never held whole, and the returned Results has every table but an empty
-    `trajectories` (read them with `load_results(out)`).
+    `trajectories` (read them with `load_results(out)`). A driver that fails (docs/policies.md)
+    is a `policies.DriverError` (a ConfigError) naming it; the folder is then not written.
     """
     config = resolve_config(scenario, policies, runs, seed, duration, overrides)
     ids = run_indices(config) if run_ids is None else np.asarray(list(run_ids), dtype=np.int64)
@@ -69,11 +71,11 @@ def simulate(scenario: str | Config = "case1", policies: str | Iterable[str] | N
 
         rows = len(kept_steps(config)) * config.vehicles.n_vehicles
         size = min(size, max(1, STREAM_BLOCK_ROWS // max(rows, 1)))
+    policies = {name: make_policy(name, config) for name in config.run.policies}  # may raise
     writer = FolderWriter(out, config) if out is not None else contextlib.nullcontext()
     with writer:
         parts = []
-        for name in config.run.policies:
-            policy = make_policy(name, config)
+        for name, policy in policies.items():
             for start in range(0, len(ids), max(size, 1)):
                 chunk = ids[start:start + size]
                 on_step = None if progress is None else (lambda c=chunk: progress(

@@ -40,8 +40,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="preset (case1, case2, case1-paper, case2-paper, highway, ring) or "
                         "PATH.toml")
     s.add_argument("--policy", default=None,
-                   help="policy or comma list: cegt,egt,nash,stackelberg,idm (default: the "
-                        "configuration's run.policies)")
+                   help="policy or comma list: cegt,egt,nash,stackelberg,idm, a driver of your "
+                        "own as package.module:Factory or an entry point of group cegt.policies "
+                        "(docs/policies.md) (default: the configuration's run.policies)")
     s.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs (default 10)")
     s.add_argument("--seed", type=int, default=None, help="seed (default 0)")
     s.add_argument("--duration", type=float, default=None, help="simulated seconds (default 10)")

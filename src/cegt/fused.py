@@ -35,7 +35,10 @@ def supports(config: Config, policy, advance) -> bool:
     """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
     from .policies.cegt import CEGT
     from .policies.egt import EGT
+    from .policies.mixed import Mixed
 
+    if isinstance(policy, Mixed):
+        return False  # drivers per vehicle take the numpy step
     window = config.causal.window
     return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT)
             and (window == 0 or window > config.n_steps))

@@ -21,18 +21,20 @@ import pandas as pd
 
 from .config import Config, ConfigError, dumps_toml, load_toml
 from .policies.base import DECISION_NAMES
+from .policies.mixed import driver_categories, driver_codes
 from .simulate import BatchResult, field_dtype, trajectory_fields
 
 TABLES = ("trajectories", "runs", "vehicles", "steps")
 # Columns every reader relies on (README, "Output format"); a table without one of them was not
 # written by this version of cegt.
 REQUIRED_COLUMNS = {
-    "trajectories": ("policy", "run", "step", "t", "vehicle", "lane", "target_lane", "x", "y", "v",
+    "trajectories": ("policy", "run", "step", "t", "vehicle", "driver", "lane", "target_lane", "x", "y", "v",
                      "a", "gap", "ttc", "ttc_signed", "reward", "cum_reward", "causal_influence",
                      "p_imitation", "decision", "in_collision", "changing_lane"),
     "runs": ("policy", "run", "seed", "collisions", "contact_steps", "min_gap", "min_ttc",
              "time_ttc_below_4s", "mean_speed", "total_reward", "lane_changes", "imitation_share"),
-    "vehicles": ("policy", "run", "vehicle", "mean_speed", "total_reward", "collisions"),
+    "vehicles": ("policy", "run", "vehicle", "driver", "mean_speed", "total_reward",
+                 "collisions"),
     "steps": ("policy", "run", "step", "c_bar", "e_causal", "colliding_pairs", "collision_events"),
 }
 
@@ -80,17 +82,32 @@ def _policy_column(name: str, size: int, policies: tuple[str, ...]) -> pd.Catego
     return pd.Categorical.from_codes(np.full(size, policies.index(name)), categories=list(policies))
 
 
+def driver_column(config: Config, policy: str, seed: int, runs: np.ndarray,
+                  policies: tuple[str, ...], steps: int = 1) -> pd.Categorical:
+    """Each vehicle's driver (`policies.mixed`), rows ordered by (run, step, vehicle) over
+    `steps` steps; the categories are every driver of the comparison."""
+    categories = driver_categories(config, policies)
+    codes = driver_codes(config, policy, seed, runs, categories)
+    rows = np.broadcast_to(codes[:, None, :], (len(runs), steps, codes.shape[1])).reshape(-1)
+    return pd.Categorical.from_codes(rows, categories=list(categories))
+
+
 def trajectory_table(config: Config, policy: str, block: dict[str, np.ndarray],
-                     kept: np.ndarray, runs: np.ndarray, policies: tuple[str, ...]) -> pd.DataFrame:
-    """Kept steps (kept steps, runs, vehicles) as rows ordered by (run, step, vehicle)."""
+                     kept: np.ndarray, runs: np.ndarray, policies: tuple[str, ...],
+                     seed: int | None = None) -> pd.DataFrame:
+    """Kept steps (kept steps, runs, vehicles) as rows ordered by (run, step, vehicle).
+
+    `seed` (default `run.seed`) draws the drivers of a mix (the `driver` column)."""
     t1, b, n = len(kept), len(runs), config.vehicles.n_vehicles
     traj = {k: np.swapaxes(v, 0, 1).reshape(-1) for k, v in block.items()}
     stepi = np.tile(np.repeat(kept, n), b)
     kind = traj.pop("kind", np.zeros(0, np.int8)).astype(np.int64)
+    seed = config.run.seed if seed is None else seed
     return pd.DataFrame({
         "policy": _policy_column(policy, stepi.size, policies), "run": np.repeat(runs, t1 * n),
         "step": stepi, "t": stepi * config.dynamics.dt,
-        "vehicle": np.tile(np.arange(1, n + 1), b * t1), **traj,
+        "vehicle": np.tile(np.arange(1, n + 1), b * t1),
+        "driver": driver_column(config, policy, seed, runs, policies, t1), **traj,
         "decision": pd.Categorical.from_codes(kind, categories=list(DECISION_NAMES)),
     })
 
@@ -102,7 +119,8 @@ def tables(config: Config, policy: str, batch: BatchResult, seed: int,
     b, n = len(batch.runs), config.vehicles.n_vehicles
     dt = config.dynamics.dt
     block = batch.trajectories or empty_block(config)
-    trajectories = trajectory_table(config, policy, block, batch.kept_steps, batch.runs, policies)
+    trajectories = trajectory_table(config, policy, block, batch.kept_steps, batch.runs, policies,
+                                    seed)
     steps = pd.DataFrame({
         "policy": _policy_column(policy, b * t1, policies), "run": np.repeat(batch.runs, t1),
         "step": np.tile(np.arange(t1), b), "t": np.tile(np.arange(t1), b) * dt,
@@ -112,6 +130,7 @@ def tables(config: Config, policy: str, batch: BatchResult, seed: int,
     vehicles = pd.DataFrame({
         "policy": _policy_column(policy, b * n, policies), "run": np.repeat(batch.runs, n),
         "vehicle": np.tile(np.arange(1, n + 1), b),
+        "driver": driver_column(config, policy, seed, batch.runs, policies),
         **{k: v.reshape(-1) for k, v in batch.vehicle_summary.items()}})
     return {"trajectories": trajectories, "runs": runs, "vehicles": vehicles, "steps": steps}
 

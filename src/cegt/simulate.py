@@ -20,7 +20,8 @@ import numpy as np
 
 from . import causal, dynamics, lanechange, metrics, rewards
 from .config import Config
-from .policies.base import Decision, Observation, Policy
+from .policies.base import Decision, Observation, Policy, complete
+from .policies.mixed import Mixed
 from .random import Draws, Purpose, normal
 from .road import Neighbours, gather, lane_neighbours, neighbours, period_of, spacing, wrap
 from .state import State, initial_state
@@ -127,7 +128,7 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
     coop = rewards.cooperation(n, r.gamma, r.lam, state.c_low[:, None], state.c_high[:, None],
                                draws.uniform(Purpose.COOPERATION))
     obs = observe(config, state, x, lane, target, nb, coop, style, y)
-    decision = policy.decide(obs, draws)
+    decision = complete(policy.decide(obs, draws), (b, n))
 
     # 3. Speeds (eq. 2), 4. collisions and their handling (Algorithm 2, eq. 31-32).
     v, _ = dynamics.integrate_speed(state.v, decision.target_speed, dyn.dt, dyn.a_min, dyn.a_max,
@@ -159,12 +160,15 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
     colliding = pairs.per_run(b).astype(float)
     first = state.step == 0
 
-    # 6. Lane-change starts (SPEC.md 6; MOBIL for IDM).
+    # 6. Lane-change starts (SPEC.md 6; MOBIL for IDM): the policy's own where it has them
+    # (`lane_change_own`: some vehicles of a mix), the gap-acceptance rule elsewhere.
+    start = None
     if decision.lane_change is not None:
         start = decision.lane_change & (state.desired_lane != lane) & (target == lane)
-    else:
-        start = gap_acceptance(config, x, v, lane, target, state.desired_lane,
-                               draws.uniform(Purpose.LANE_CHANGE))
+    if start is None or decision.lane_change_own is not None:
+        accepted = gap_acceptance(config, x, v, lane, target, state.desired_lane,
+                                  draws.uniform(Purpose.LANE_CHANGE))
+        start = accepted if start is None else np.where(decision.lane_change_own, start, accepted)
     step_dir = np.sign(state.desired_lane - lane)
     target = np.where(start, lane + step_dir, target)
     elapsed = np.where(start, 0.0, elapsed)
@@ -447,11 +451,15 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
 
     `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. CEGT and
     EGT on the engine's own motion take the compiled step (`fused`), which gives the same bits.
-    `sink` (see Recorder) receives the kept trajectory blocks instead of the result.
+    `sink` (see Recorder) receives the kept trajectory blocks instead of the result. A
+    `policies.mixed.Mixed` (drivers per vehicle) is bound to the batch's runs and takes the numpy
+    step.
     """
     from . import fused
 
     runs = np.asarray(runs, dtype=np.int64)
+    if isinstance(policy, Mixed):  # drivers per vehicle: this batch's assignment
+        policy = policy.for_batch(seed, runs)
     state = initial_state(config, seed, runs)
     b, n = state.shape
     y, vy, ay = lateral(config, state.lane, state.target_lane, state.lc_elapsed)

@@ -1,3 +1,5 @@
-"""Importing this module registers every built-in policy."""
+"""Kept for older imports: the built-in policies are the explicit table `registry.BUILTINS`."""
 
-from . import cegt, egt, idm, nash, stackelberg  # noqa: F401
+from .registry import BUILTINS
+
+__all__ = ["BUILTINS"]

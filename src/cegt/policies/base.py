@@ -7,13 +7,12 @@ shaped (runs, vehicles) unless stated. A policy is a frozen object built once fr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
-from ..config import Config
 from ..random import Draws
 
 
@@ -35,7 +34,11 @@ DECISION_NAMES = tuple(k.name.lower() for k in DecisionKind)
 
 @dataclass(frozen=True)
 class Observation:
-    """The world as a policy sees it at decision time: positions x(t+1), speeds v(t) (Algorithm 2)."""
+    """The world as a policy sees it at decision time: positions x(t+1), speeds v(t) (Algorithm 2).
+
+    Arrays are shaped (runs, vehicles) unless marked (runs,); vehicle k of the arrays is AV k + 1.
+    Positions are along the road (m, +x forward); on a ring road x is the unwrapped odometer.
+    """
 
     x: np.ndarray  # m, longitudinal centre after this step's position update (eq. 1)
     v: np.ndarray  # m/s, current speed, which the decision replaces
@@ -64,41 +67,55 @@ class Observation:
 
 @dataclass(frozen=True)
 class Decision:
-    """Target speeds, and optionally the policy's own lane-change requests and diagnostics."""
+    """Target speeds, and optionally the policy's own lane-change requests and diagnostics.
 
-    target_speed: np.ndarray
-    kind: np.ndarray  # DecisionKind per vehicle
-    a_causal: np.ndarray  # A_causal used (0 where the policy has none)
-    p_imitation: np.ndarray  # P_imitation used (NaN where the policy has none)
+    `Decision(target_speed=...)` is a whole decision: the other fields default to what a driver
+    without them means (an EXTERNAL decision, A_causal 0, no P_imitation); the engine broadcasts
+    a scalar to (runs, vehicles) (`complete`).
+    """
+
+    target_speed: np.ndarray  # m/s, (runs, vehicles): the speed eq. 2 steers toward
+    kind: np.ndarray | int = DecisionKind.EXTERNAL  # DecisionKind per vehicle
+    a_causal: np.ndarray | float = 0.0  # A_causal used, enters the reward (0: none)
+    p_imitation: np.ndarray | float = np.nan  # P_imitation used (NaN where the policy has none)
     lane_change: np.ndarray | None = None  # bool: start a change toward desired_lane now
     diagnostics: dict[str, np.ndarray] = field(default_factory=dict)  # (runs,) per step
+    # bool (runs, vehicles): the vehicles whose lane changes `lane_change` decides; the others
+    # follow the gap-acceptance rule. None: all of them (or none, when lane_change is None).
+    lane_change_own: np.ndarray | None = None
+
+
+def complete(decision: Decision, shape: tuple[int, int]) -> Decision:
+    """The decision with kind, a_causal and p_imitation as arrays shaped (runs, vehicles).
+
+    A built-in's decision is returned as it is; a scalar (an outside driver's default) is
+    broadcast. A field that does not broadcast to `shape` raises ValueError.
+    """
+    fields = {"kind": np.int8, "a_causal": np.float64, "p_imitation": np.float64}
+    done = {name: getattr(decision, name) for name in fields}
+    if all(isinstance(v, np.ndarray) and v.shape == shape for v in done.values()):
+        return decision
+    filled = {name: np.broadcast_to(np.asarray(value, dtype=fields[name]), shape)
+              for name, value in done.items()}
+    if decision.lane_change is not None:
+        filled["lane_change"] = np.broadcast_to(np.asarray(decision.lane_change, dtype=bool),
+                                                shape)
+    return replace(decision, **filled)
 
 
 class Policy(Protocol):
+    """A driver: `decide` maps the observation of a batch to one decision per vehicle."""
+
     name: str
 
     def decide(self, obs: Observation, draws: Draws) -> Decision: ...
 
 
-REGISTRY: dict[str, Callable[[Config], Policy]] = {}
-
-
 def register(name: str):
-    """Class decorator adding a policy factory (taking the Config) under `name`."""
+    """No-op kept for the built-in modules' decorators; the table is `registry.BUILTINS`."""
     def wrap(factory):
-        REGISTRY[name] = factory
         return factory
     return wrap
-
-
-def make_policy(name: str, config: Config) -> Policy:
-    from . import available  # noqa: F401  (imports every policy module, filling REGISTRY)
-
-    if name not in REGISTRY:
-        from ..config import ConfigError
-
-        raise ConfigError(f"policy {name!r}: unknown; allowed: {', '.join(REGISTRY)}")
-    return REGISTRY[name](config)
 
 
 def trial_offsets(trial_range: float, step: float) -> np.ndarray:

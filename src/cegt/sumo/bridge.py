@@ -33,7 +33,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from ..config import Config, ConfigError, validate
-from ..policies.base import REGISTRY, Decision, DecisionKind, Observation, Policy, make_policy
+from ..policies import REGISTRY, Decision, DecisionKind, Observation, Policy, make_policy
 from ..random import Draws
 from ..results import TABLES, Results, concat, tables, version, write_manifest, write_text
 from ..simulate import advance_lane_changes, lateral, simulate_batch
@@ -50,8 +50,6 @@ KEEP_ROUTE_EXACT = 2  # moveToXY: place the front bumper exactly at (x, y), late
 
 def policy_names() -> tuple[str, ...]:
     """Every policy the bridge can run: the registered engine policies, then SUMO's drivers."""
-    from ..policies import available  # noqa: F401  (fills REGISTRY)
-
     return tuple(REGISTRY) + DRIVERS
 
 
