@@ -1,0 +1,1 @@
+"""Examples of using cegt from outside: drivers of your own (docs/policies.md)."""
