@@ -379,9 +379,10 @@ def driver_problem(name: str) -> str | None:
     `cegt.policies` (its metadata only is read). `policies.registry.resolve` loads it."""
     if name in POLICY_NAMES or _CODE_NAME.match(name):
         return None
-    if ":" not in name and name in entry_point_names():
+    names = entry_point_names()
+    if name in names:
         return None
-    installed = ", ".join(entry_point_names()) or "none installed"
+    installed = ", ".join(names) or "none installed"
     return (f"unknown driver; allowed: {', '.join(POLICY_NAMES)}, package.module:Factory or an "
             f"entry point of group {ENTRY_POINT_GROUP} ({installed})")
 

@@ -28,8 +28,8 @@ TABLES = ("trajectories", "runs", "vehicles", "steps")
 # Columns every reader relies on (README, "Output format"); a table without one of them was not
 # written by this version of cegt.
 REQUIRED_COLUMNS = {
-    "trajectories": ("policy", "run", "step", "t", "vehicle", "driver", "lane", "target_lane", "x", "y", "v",
-                     "a", "gap", "ttc", "ttc_signed", "reward", "cum_reward", "causal_influence",
+    "trajectories": ("policy", "run", "step", "t", "vehicle", "driver", "lane", "target_lane", "x",
+                     "y", "v", "a", "gap", "ttc", "ttc_signed", "reward", "cum_reward", "causal_influence",
                      "p_imitation", "decision", "in_collision", "changing_lane"),
     "runs": ("policy", "run", "seed", "collisions", "contact_steps", "min_gap", "min_ttc",
              "time_ttc_below_4s", "mean_speed", "total_reward", "lane_changes", "imitation_share"),

@@ -160,8 +160,8 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
     colliding = pairs.per_run(b).astype(float)
     first = state.step == 0
 
-    # 6. Lane-change starts (SPEC.md 6; MOBIL for IDM): the policy's own where it has them
-    # (`lane_change_own`: some vehicles of a mix), the gap-acceptance rule elsewhere.
+    # 6. Lane-change starts: the policy's own where it has them (MOBIL for IDM; in a mix only
+    # its vehicles, `lane_change_own`), the gap-acceptance rule elsewhere.
     start = None
     if decision.lane_change is not None:
         start = decision.lane_change & (state.desired_lane != lane) & (target == lane)
