@@ -191,3 +191,21 @@ def test_lane_changes_are_decided_by_the_driver_that_has_them():
     assert d.lane_change is not None and d.lane_change_own is not None
     assert d.lane_change_own[:, 2].all() and not d.lane_change_own[:, [0, 1, 3]].any()
     assert not d.lane_change[:, [0, 1, 3]].any()
+
+
+def test_streamed_folder_has_the_drivers_of_memory_and_sub_policy_diagnostics(tmp_path):
+    args = dict(policies="cegt,egt", runs=3, seed=4, duration=0.5,
+                overrides=['drivers.assign=["1-2=nash"]', "drivers.share=0.5"])
+    memory = cegt.simulate("case1", **args)
+    cegt.simulate("case1", out=tmp_path / "out", batch_size=2, **args)
+    folder = cegt.load_results(tmp_path / "out")
+    for table in ("trajectories", "vehicles"):
+        a, b = getattr(memory, table), getattr(folder, table)
+        assert list(a.driver.astype(str)) == list(b.driver.astype(str))
+    assert set(memory.vehicles.query("vehicle <= 2").driver.astype(str)) == {"nash"}
+    # Of AV 3-4, exactly one per run is the policy's (round(0.5 * 2)), the other IDM's.
+    rest = memory.vehicles.query("vehicle > 2").driver.astype(str)
+    assert ((rest != "idm").groupby([memory.vehicles.policy, memory.vehicles.run]).sum()
+            .dropna() == 1).all()
+    assert "nash_converged" in memory.steps.columns  # a driver's diagnostics keep their names
+    assert memory.steps.query("step > 0").nash_converged.notna().all()
