@@ -5,6 +5,7 @@ written."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -204,3 +205,25 @@ def test_broken_driver_through_the_api(plugins, tmp_path):
     assert not (tmp_path / "out").exists()
     with pytest.raises(DriverError, match="Factory"):
         cegt.simulate("case1", overrides=['drivers.assign=["1=broken_drivers:FactoryRaises"]'])
+
+
+def test_decisions_of_an_outside_driver_are_checked_field_by_field():
+    from cegt.policies import Decision
+    from cegt.policies.registry import checked
+
+    v = np.full((2, 3), 10.0)
+    full = checked(Decision(target_speed=[[1, 2, 3], [4, 5, 6]], lane_change=True,
+                            diagnostics={"mine": 1.0}), (2, 3), "d")
+    assert full.target_speed.dtype == np.float64 and full.kind.shape == (2, 3)
+    assert np.isnan(full.p_imitation).all() and (full.a_causal == 0).all()
+    assert full.lane_change.all() and full.diagnostics["mine"].shape == (2,)
+    for bad, says in [
+        (Decision(target_speed=v, kind=99), "kind that is not a DecisionKind"),
+        (Decision(target_speed=v, kind=300), "not (runs, vehicles)"),
+        (Decision(target_speed=v, a_causal=np.inf), "a_causal that is not finite"),
+        (Decision(target_speed=v, p_imitation=np.zeros(4)), "not (runs, vehicles) = (2, 3)"),
+        (Decision(target_speed=v, lane_change=np.ones((3, 2), bool)), "not (runs, vehicles)"),
+        (Decision(target_speed=v.astype(str)), "dtype"),
+    ]:
+        with pytest.raises(DriverError, match="driver 'd': decide returned .*" + re.escape(says)):
+            checked(bad, (2, 3), "d")

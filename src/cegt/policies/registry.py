@@ -14,7 +14,7 @@ outside are wrapped in `External`, which checks every decision they return (`che
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import Callable, Mapping
 
@@ -22,7 +22,7 @@ import numpy as np
 
 from ..config import ENTRY_POINT_GROUP, POLICY_NAMES, Config, ConfigError, driver_problem, mixes, parse_assign
 from ..random import Draws
-from .base import Decision, Observation, Policy, complete
+from .base import Decision, DecisionKind, Observation, Policy, complete
 from .cegt import CEGT
 from .egt import EGT
 from .idm import IDMMobil
@@ -135,8 +135,9 @@ class External:
 
 
 def checked(decision: Decision, shape: tuple[int, int], driver: str) -> Decision:
-    """The decision with every field an array shaped (runs, vehicles), or DriverError: not a
-    Decision, a target speed of another shape or not finite, or a field that does not broadcast."""
+    """The decision with every field an array shaped (runs, vehicles) (diagnostics (runs,)), or
+    DriverError: not a Decision, a target speed of another shape or not finite, a kind that is no
+    DecisionKind, or a field that does not broadcast."""
     def fail(what: str):
         raise DriverError(f"driver {driver!r}: decide returned {what}")
 
@@ -145,13 +146,21 @@ def checked(decision: Decision, shape: tuple[int, int], driver: str) -> Decision
     target = np.asarray(decision.target_speed)
     if target.shape != shape:
         fail(f"target_speed of shape {target.shape}; must be (runs, vehicles) = {shape}")
-    if not np.issubdtype(target.dtype, np.number) or not np.isfinite(target).all():
-        fail("a target_speed that is not finite (NaN or inf) for some vehicle"
-             if np.issubdtype(target.dtype, np.number) else f"target_speed of dtype {target.dtype}")
+    if target.dtype.kind not in "iuf":  # signed, unsigned integers or floats
+        fail(f"target_speed of dtype {target.dtype}; must be numbers (m/s)")
+    if not np.isfinite(target).all():
+        fail("a target_speed that is not finite (NaN or inf) for some vehicle")
     try:
-        full = complete(decision, shape)
-    except (ValueError, TypeError) as err:
+        full = complete(replace(decision, target_speed=target.astype(np.float64, copy=False)),
+                        shape)
+        lane_change = None if full.lane_change is None else np.broadcast_to(
+            np.asarray(full.lane_change, dtype=bool), shape)
+        diagnostics = {str(k): np.broadcast_to(np.asarray(v, dtype=np.float64), shape[:1])
+                       for k, v in full.diagnostics.items()}
+    except (ValueError, TypeError, OverflowError) as err:
         fail(f"a field that is not (runs, vehicles) = {shape} ({_one_line(err)})")
+    if not np.isin(full.kind, list(DecisionKind)).all():
+        fail(f"a kind that is not a DecisionKind (0..{len(DecisionKind) - 1})")
     if not np.isfinite(full.a_causal).all():
         fail("an a_causal that is not finite")
-    return full
+    return replace(full, lane_change=lane_change, diagnostics=diagnostics)
