@@ -123,9 +123,33 @@ def influence(m: Moments, w_c: float, rel_tol: float = 1e-12) -> np.ndarray:
     return w_c * np.clip(corr, -1.0, 1.0)
 
 
-def adjustment(cm: float, noise: np.ndarray, c_bar_previous: np.ndarray) -> np.ndarray:
-    """A_causal = cm * N(0, 1) + C_bar(t - 1) (eq. 16), one normal draw per vehicle and step."""
-    return cm * noise + c_bar_previous[:, None]
+def adjustment(cm: float, noise: np.ndarray, c_bar_previous: np.ndarray,
+               own: np.ndarray | None = None) -> np.ndarray:
+    """A_causal = cm * N(0, 1) + C_bar(t - 1) (eq. 16), one normal draw per vehicle and step.
+
+    `noise` is (..., vehicles) and `c_bar_previous` (...,). With `own` (`causal.adjustment =
+    "own"`, reading R2), each vehicle adds its own C_i(t - 1) instead of the mean: Algorithm 1
+    computes A_causal "for each vehicle", and the text under Algorithm 1 says "the A_causal is
+    calculated for each vehicle"; eq. 16 writes the mean.
+    """
+    if own is not None:
+        return cm * noise + own
+    return cm * noise + c_bar_previous[..., None]
+
+
+def sample(x: np.ndarray, step_reward: np.ndarray, cum_reward: np.ndarray, k: int,
+           positions: str, reward_history: str) -> tuple[np.ndarray, np.ndarray]:
+    """The (position, reward) sample k (1, 2, ...) that the correlation of eq. 6 adds.
+
+    Positions (eq. 7, 9): p(k) by default (`causal.positions = "raw"`; eq. 9's p(k)/t shares one
+    t, which cancels in a correlation), or p(k)/k (`"per_step"`, reading R5: the text under
+    eq. 9, "normalized by the current time step"). Rewards (eq. 8-9, corrected, D1): the step
+    reward r_s(k) by default, or the cumulative reward up to k (`causal.reward_history =
+    "cumulative"`, reading R3).
+    """
+    p = x / k if positions == "per_step" else x
+    r = cum_reward if reward_history == "cumulative" else step_reward
+    return p, r
 
 
 def imitation_probability(a_causal: np.ndarray, alpha: float, beta: float,

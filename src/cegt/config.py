@@ -87,6 +87,12 @@ class Rewards:
     collision_penalty: float = _f(-100.0, "reward", le=0,
                                   doc="P_collision added per colliding pair (Algorithm 2)")
     safety_horizon: float = _f(1.0, "s", gt=0, doc="look-ahead of the predicted gap d")
+    safety_horizon_steps: int = _f(0, "steps", ge=0,
+                                   doc="look-ahead as a number of time steps (horizon = steps * "
+                                       "dynamics.dt, so it follows dt); 0: safety_horizon seconds")
+    penalty_in_trials: bool = _f(True, doc="score CEGT/EGT trial speeds with P_collision where the "
+                                           "predicted gap means contact; false: Algorithm 1's "
+                                           "r_temp without it")
 
 
 @dataclass(frozen=True)
@@ -96,6 +102,14 @@ class Causal:
     alpha: float = _f(0.0, "", doc="sigmoid inflection point (eq. 17)")
     beta: float = _f(5.0, "", ge=0, doc="sigmoid steepness (eq. 17)")
     window: int = _f(0, "steps", ge=0, doc="history window of the correlation; 0 = whole history")
+    adjustment: str = _f("mean", choices=("mean", "own"),
+                         doc="influence in A_causal (eq. 16): the run's mean C_bar or each "
+                             "vehicle's own C_i")
+    reward_history: str = _f("step", choices=("step", "cumulative"),
+                             doc="reward series correlated with positions (eq. 8-9): step "
+                                 "rewards or cumulative reward")
+    positions: str = _f("raw", choices=("raw", "per_step"),
+                        doc="position series (eq. 7, 9): p(k), or p(k) / k normalised by its step")
 
 
 @dataclass(frozen=True)
@@ -123,11 +137,20 @@ class Collision:
     min_spacing: float = _f(0.1, "m", ge=0,
                             doc="a follower's centre stays this far behind its leader's (no "
                                 "passing through)")
+    distance: str = _f("centre", choices=("centre", "gap"),
+                       doc="distance compared with d_safe (eq. 31-32): between centres "
+                           "|x_i - x_j|, or the bumper gap |x_i - x_j| - vehicles.length")
+    pairs: str = _f("any", choices=("any", "consecutive"),
+                    doc="pairs that can collide: any two vehicles (eq. 32), or a vehicle and the "
+                        "one ahead of it only (d_i,i+1 of eq. 15, 31, Algorithm 2)")
 
 
 @dataclass(frozen=True)
 class Metrics:
     ttc_threshold: float = _f(4.0, "s", gt=0, doc="safety threshold on time-to-collision")
+    collision_count: str = _f("events", choices=("events", "contact_steps"),
+                              doc="what the `collisions` columns count: entries into contact, or "
+                                  "steps in contact per pair (eq. 15, 33)")
 
 
 @dataclass(frozen=True)
@@ -355,9 +378,11 @@ def _check_ring(config: Config) -> None:
     """A ring road (road.periodic): its vehicles must fit, and with density placement its length
     follows from the vehicles (`ring_length`), so that the density is the one asked for."""
     veh, road, col = config.vehicles, config.road, config.collision
-    if road.length < 2 * col.d_safe:
-        raise ConfigError(f"road.length = {road.length!r}: a ring must be at least 2 * "
-                          f"collision.d_safe = {2 * col.d_safe!r} m round")
+    reach = col.d_safe + (veh.length if col.distance == "gap" else 0.0)  # centre distance
+    if road.length < 2 * reach:
+        raise ConfigError(f"road.length = {road.length!r}: a ring must be at least twice the "
+                          f"contact distance (collision.d_safe, as a {col.distance} distance) = "
+                          f"{2 * reach!r} m round")
     if veh.placement == "density":
         if veh.n_vehicles % road.n_lanes:
             raise ConfigError(f"vehicles.n_vehicles = {veh.n_vehicles}: on a ring road it must "

@@ -38,7 +38,20 @@ def supports(config: Config, policy, advance) -> bool:
 
     window = config.causal.window
     return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT)
-            and (window == 0 or window > config.n_steps))
+            and (window == 0 or window > config.n_steps) and not readings(config))
+
+
+def readings(config: Config) -> list[str]:
+    """The reading switches set away from their defaults (docs/model.md, Readings), which the
+    compiled step does not implement: such runs take `simulate.step`."""
+    defaults = Config()
+    switches = (("rewards", "penalty_in_trials"), ("rewards", "safety_horizon_steps"),
+                ("collision", "distance"), ("collision", "pairs"),
+                ("metrics", "collision_count"), ("causal", "adjustment"),
+                ("causal", "reward_history"), ("causal", "positions"))
+    return [f"{section}.{name}" for section, name in switches
+            if getattr(getattr(config, section), name)
+            != getattr(getattr(defaults, section), name)]
 
 
 def _params(config: Config, n: int) -> np.ndarray:

@@ -28,6 +28,13 @@ def ttc_signed(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) ->
     return np.where(np.isfinite(gap) | (gap <= 0), value, np.nan)
 
 
+def counted(collision_count: str, events: np.ndarray, contact: np.ndarray) -> np.ndarray:
+    """What the `collisions` columns add up (`metrics.collision_count`): the entries into contact
+    (`events`, SPEC.md 7, the default), or the steps in contact of each pair (`contact`), as eq.
+    33's Collision_ij(t) = 1 at every step of contact and eq. 15's sum over steps count them."""
+    return contact if collision_count == "contact_steps" else events
+
+
 class Totals:
     """What the per-run and per-vehicle summaries need, accumulated step by step (steps 1..T).
 
@@ -35,12 +42,15 @@ class Totals:
     they are exact whatever is recorded (every step, every K-th, or nothing).
     """
 
-    def __init__(self, shape: tuple[int, int], ttc_threshold: float):
+    def __init__(self, shape: tuple[int, int], ttc_threshold: float,
+                 collision_count: str = "events"):
         from . import kernels
 
         b, n = shape
         self.compiled = kernels.enabled()
         self.threshold = ttc_threshold
+        self.collision_count = collision_count
+        self.causal_sum = np.zeros((b, n))  # sum over steps of A_causal, per vehicle
         self.steps = 0
         self.v_sum = np.zeros((b, n))
         self.min_ttc = np.full((b, n), np.inf)
@@ -82,11 +92,16 @@ class Totals:
         """The per-run part of steps whose per-vehicle part is already added (by `add`, or by the
         compiled step): their collision events and colliding pairs (`rows`, arrays shaped (steps,
         runs)), and the cumulative rewards and lane changes after the last of them."""
-        self.events_run += rows["collision_events"].sum(axis=0)
+        self.events_run += counted(self.collision_count, rows["collision_events"],
+                                   rows["colliding_pairs"]).sum(axis=0)
         self.contact += rows["colliding_pairs"].sum(axis=0)
         self.steps += len(rows["collision_events"])
         self.cum_reward = np.array(cum_reward)  # the caller may reuse its buffers
         self.lane_changes = np.array(lane_changes)
+
+    def add_causal(self, a_causal: np.ndarray) -> None:
+        """One step's A_causal (runs, vehicles), for the reward without it (`run_summary`)."""
+        self.causal_sum += a_causal
 
     def run_summary(self, dt: float) -> dict[str, np.ndarray]:
         """Per-run metrics over steps 1..T, arrays shaped (runs,)."""
@@ -104,6 +119,9 @@ class Totals:
             "pair_time_ttc_below_4s": self.below.sum(axis=1) * dt,
             "mean_speed": self.v_sum.sum(axis=1) / (max(self.steps, 1) * n),
             "total_reward": self.cum_reward.sum(axis=1),
+            # CEGT's realised reward includes A_causal (eq. 10) and EGT's has none, so a reward
+            # comparison moves by the sum of A_causal whatever the behaviour: both accountings.
+            "total_reward_no_causal": (self.cum_reward - self.causal_sum).sum(axis=1),
             "lane_changes": self.lane_changes.sum(axis=1).astype(np.int64),
             "imitation_share": share,
         }
@@ -113,6 +131,7 @@ class Totals:
         return {
             "mean_speed": self.v_sum / max(self.steps, 1),
             "total_reward": np.array(self.cum_reward),
+            "total_reward_no_causal": self.cum_reward - self.causal_sum,
             "collisions": self.events_vehicle.copy(),
             "min_ttc": self.min_ttc.copy(),
             "time_ttc_below_4s": self.below * dt,

@@ -2,7 +2,7 @@
 
 Shapes broadcast: (runs, vehicles) for the realised step reward, (runs, vehicles, trials) when a
 policy scores trial speeds. The gap d is the bumper-to-bumper gap to the leader predicted at the
-look-ahead `rewards.safety_horizon` from the speeds given.
+look-ahead (`look_ahead`) from the speeds given.
 """
 
 from __future__ import annotations
@@ -10,6 +10,19 @@ from __future__ import annotations
 import numpy as np
 
 from .config import Config
+from .dynamics import contact_distance
+
+
+def look_ahead(config: Config) -> float:
+    """The look-ahead h (s) of the predicted gap d in eq. 11.
+
+    The paper gives none; `rewards.safety_horizon` seconds by default, or
+    `rewards.safety_horizon_steps` time steps of `dynamics.dt` when that is > 0, so that a
+    "one-step" look-ahead stays one step whatever dt is set to.
+    """
+    r = config.rewards
+    return r.safety_horizon_steps * config.dynamics.dt if r.safety_horizon_steps else \
+        r.safety_horizon
 
 
 def predicted_gap(gap: np.ndarray, v_leader: np.ndarray, v_self: np.ndarray,
@@ -43,9 +56,10 @@ def cooperation(n_vehicles: int, gamma: float, lam: float, c_low: np.ndarray, c_
     return (n_vehicles - 1) * gamma * (-lam * (c_low + (c_high - c_low) * u))
 
 
-def contact_predicted(gap: np.ndarray, d_safe: float, length: float) -> np.ndarray:
-    """Whether a predicted gap puts the pair in contact: |x_i - x_j| < d_safe (eq. 32)."""
-    return gap + length < d_safe
+def contact_predicted(gap: np.ndarray, reach: float, length: float) -> np.ndarray:
+    """Whether a predicted gap puts the pair in contact: centre distance gap + length < `reach`,
+    the contact distance (dynamics.contact_distance, eq. 32)."""
+    return gap + length < reach
 
 
 def trial_terms(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_trial: np.ndarray,
@@ -54,13 +68,14 @@ def trial_terms(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_trial: 
 
     R_safety at the predicted gap, R_efficiency from `ratio` = v_trial / v_avg (speed_ratio),
     plus the collision penalty if the predicted gap means contact (the step reward includes
-    P_collision for a colliding pair, so a trial that collides is scored with it).
+    P_collision for a colliding pair, so a trial that collides is scored with it; CEGT and EGT
+    drop it with `rewards.penalty_in_trials = false`, see policies.cegt.score_trials).
     """
-    r = config.rewards
-    d = predicted_gap(gap, v_leader, v_trial, r.safety_horizon)
-    contact = contact_predicted(d, config.collision.d_safe, config.vehicles.length)
+    r, veh = config.rewards, config.vehicles
+    d = predicted_gap(gap, v_leader, v_trial, look_ahead(config))
+    reach = contact_distance(config.collision.d_safe, veh.length, config.collision.distance)
     return {
         "safety": safety(d, r.safety_base),
         "efficiency": r.efficiency_base * ratio,
-        "collision": np.where(contact, r.collision_penalty, 0.0),
+        "collision": np.where(contact_predicted(d, reach, veh.length), r.collision_penalty, 0.0),
     }

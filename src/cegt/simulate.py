@@ -93,11 +93,13 @@ class StepRecord:
 def observe(config: Config, state: State, x: np.ndarray, lane, target, nb: Neighbours,
             cooperation: np.ndarray, style: np.ndarray, y: np.ndarray) -> Observation:
     v_leader = np.where(nb.leader >= 0, gather(state.v, nb.leader), 0.0)
+    own = causal.influence(state.moments, config.causal.w_c) \
+        if config.causal.adjustment == "own" else None  # C_i(t-1), as computed at the last step
     return Observation(x=x, v=state.v, y=y, lane=lane, target_lane=target,
                        desired_lane=state.desired_lane, leader=nb.leader, follower=nb.follower,
                        gap=nb.gap, gap_behind=nb.gap_behind, v_leader=v_leader,
                        previous_reward=state.reward, c_bar=state.c_bar, cooperation=cooperation,
-                       style=style)
+                       style=style, influence=own)
 
 
 def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarray,
@@ -132,8 +134,12 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
     # 3. Speeds (eq. 2), 4. collisions and their handling (Algorithm 2, eq. 31-32).
     v, _ = dynamics.integrate_speed(state.v, decision.target_speed, dyn.dt, dyn.a_min, dyn.a_max,
                                     dyn.v_min, dyn.v_max)
-    pairs = dynamics.detect_collisions(x, y, config.collision.d_safe,
-                                       config.collision.lateral_threshold, period)
+    col = config.collision
+    pairs = dynamics.detect_collisions(x, y, dynamics.contact_distance(col.d_safe, veh.length,
+                                                                       col.distance),
+                                       col.lateral_threshold, period)
+    if col.pairs == "consecutive":
+        pairs = dynamics.consecutive_only(pairs, nb.leader, nb.follower)
     # The slowdown must not take a speed below v_min, the lowest speed the bounds allow.
     v = np.maximum(dynamics.collision_slowdown(v, pairs, config.collision.slowdown), dyn.v_min)
     events, keys = dynamics.new_events(pairs, state.contact_keys, n)
@@ -141,7 +147,7 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
 
     # 5. The realised step reward (eq. 10-15) at the speeds actually applied.
     v_leader = np.where(nb.leader >= 0, gather(v, nb.leader), 0.0)
-    gap_ahead = rewards.predicted_gap(nb.gap, v_leader, v, r.safety_horizon)
+    gap_ahead = rewards.predicted_gap(nb.gap, v_leader, v, rewards.look_ahead(config))
     terms = {
         "safety": rewards.safety(gap_ahead, r.safety_base),
         "efficiency": rewards.efficiency(v, v.mean(axis=1, keepdims=True), r.efficiency_base),
@@ -150,7 +156,10 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
         "collision": r.collision_penalty * in_pairs,
     }
     reward = sum(terms.values())
-    moments = causal.update(state.moments, x, reward, state.step)
+    cz = config.causal
+    moments = causal.update(state.moments, *causal.sample(x, reward, state.cum_reward + reward,
+                                                          state.step + 1, cz.positions,
+                                                          cz.reward_history), state.step)
     influence = causal.influence(moments, config.causal.w_c)
     c_bar = influence.mean(axis=1)
     total = reward.sum(axis=1)
@@ -328,7 +337,8 @@ class Recorder:
         self.ints = reusable_empty((self.scratch_slot + 1, len(INT_FIELDS), *shape), np.int64)
         self.held: list[int] = []  # steps in the block, in order
         self.rows: list[dict[str, np.ndarray]] = []  # per-step fields, blocks of (steps, runs)
-        self.totals = metrics.Totals(shape, config.metrics.ttc_threshold)
+        self.totals = metrics.Totals(shape, config.metrics.ttc_threshold,
+                                     config.metrics.collision_count)
 
     def slot(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         """Where step t's fields are to be written (by `add`)."""
@@ -381,6 +391,7 @@ class Recorder:
             self.totals.add(floats[f["v"]], floats[f["ttc"]], floats[f["gap"]], ints[i["kind"]],
                             ints[i["events"]], floats[f["cum_reward"]], ints[i["lane_changes"]],
                             rows)
+            self.totals.add_causal(floats[f["a_causal"]])
         self.rows.append(rows)
         self._held([t])
 
@@ -440,6 +451,21 @@ class BatchResult:
     vehicle_summary: dict[str, np.ndarray]
 
 
+def _add_block_adjustment(config: Config, recorder: Recorder, noise: np.ndarray,
+                          c_bar_before: np.ndarray) -> np.ndarray:
+    """The compiled step's A_causal over the block it just committed (eq. 16), added to the
+    totals for `total_reward_no_causal`: from the causal noise that block used (fused.Loop's
+    draws, (steps, runs, vehicles)) and its rows' C_bar, with causal.adjustment's arithmetic, so
+    both paths add the same bits (tests/test_fused.py compares them). Returns the block's last
+    C_bar."""
+    c_bar = recorder.rows[-1]["c_bar"]  # (steps, runs)
+    before = np.concatenate([c_bar_before[None], c_bar[:-1]])
+    a_causal = causal.adjustment(config.causal.cm, noise, before)
+    for k in range(len(a_causal)):
+        recorder.totals.add_causal(a_causal[k])
+    return c_bar[-1]
+
+
 def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                    on_step: Callable[[], None] | None = None,
                    advance: Advance | None = None, sink: Sink | None = None) -> BatchResult:
@@ -465,10 +491,13 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                  _snapshot(state, nb, y, vy, ay, None))
     if fused.supports(config, policy, advance):
         loop = fused.Loop(config, policy, seed, runs, state)
+        c_bar = np.zeros(b)  # C_bar of the step before the block
         while loop.step_index < config.n_steps:
             count = recorder.room(loop.step_index + 1,
                                   min(fused.BLOCK, config.n_steps - loop.step_index))
             loop.advance(recorder, count)
+            if loop.cegt:
+                c_bar = _add_block_adjustment(config, recorder, loop.draws[1, :count], c_bar)
             if on_step is not None:
                 for _ in range(count):
                     on_step()
@@ -476,9 +505,10 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
     style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
     for _ in range(config.n_steps):
         state, rec = step(config, policy, state, seed, runs, style, advance)
+        counted = metrics.counted(config.metrics.collision_count, rec.events, rec.pairs)
         recorder.add(state.step, _step_row(state, rec),
                      _snapshot(state, rec.nb, rec.y, rec.vy, rec.ay, rec),
-                     rec.events.per_vehicle((b, n)))
+                     counted.per_vehicle((b, n)))
         if on_step is not None:
             on_step()
     return recorder.result(runs)

@@ -52,6 +52,7 @@ class Observation:
     c_bar: np.ndarray  # (runs,) mean causal influence C_bar(t-1)
     cooperation: np.ndarray  # this step's R_cooperation draw of each vehicle (eq. 13)
     style: np.ndarray  # (runs,) relative style error of the run (Stackelberg's prediction)
+    influence: np.ndarray | None = None  # C_i(t-1) of each vehicle, when causal.adjustment = own
 
     @property
     def shape(self) -> tuple[int, int]:

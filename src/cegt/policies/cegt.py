@@ -15,7 +15,8 @@ import numpy as np
 from .. import causal, kernels
 from ..config import Config
 from ..random import Draws, Purpose
-from ..rewards import speed_ratio, trial_terms
+from ..dynamics import contact_distance
+from ..rewards import look_ahead, speed_ratio, trial_terms
 from ..road import gather, period_of, wrap
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 
@@ -93,14 +94,25 @@ def imitate(obs: Observation, config: Config, noise: np.ndarray) -> np.ndarray:
     return gather(obs.v, j) + config.evolution.sigma * noise
 
 
+def trial_penalty(config: Config) -> float:
+    """P_collision as trial scoring sees it: Algorithm 1 scores a trial by r_temp = R_safety +
+    R_efficiency + R_cooperation + A_causal, the penalty being applied after the step (Algorithm
+    2); by default (D5) a trial predicted to collide is scored with it, and with
+    `rewards.penalty_in_trials = false` as Algorithm 1 writes it (the term is 0)."""
+    return config.rewards.collision_penalty if config.rewards.penalty_in_trials else 0.0
+
+
 def score_trials(obs: Observation, config: Config, trials: np.ndarray,
                  a_causal: np.ndarray) -> np.ndarray:
-    """Full step reward of each trial speed (B, N, K); -inf outside [v_min, v_max] (eq. 24)."""
+    """Full step reward of each trial speed (B, N, K), r_temp of Algorithm 1 with the collision
+    penalty of `trial_penalty`; -inf outside [v_min, v_max] (eq. 24)."""
     n = obs.shape[1]
     v_avg = (obs.v.sum(axis=1)[:, None, None] - obs.v[..., None] + trials) / n
     terms = trial_terms(config, obs.gap[..., None], obs.v_leader[..., None], trials,
                         speed_ratio(trials, v_avg))
-    score = (terms["safety"] + terms["efficiency"] + terms["collision"]
+    collision = terms["collision"] if config.rewards.penalty_in_trials else \
+        np.zeros_like(terms["collision"])
+    score = (terms["safety"] + terms["efficiency"] + collision
              + (obs.cooperation + a_causal)[..., None])
     feasible = (trials >= config.dynamics.v_min) & (trials <= config.dynamics.v_max)
     return np.where(feasible, score, -np.inf)
@@ -111,11 +123,12 @@ def mutate(obs: Observation, config: Config, a_causal: np.ndarray) -> np.ndarray
     ev = config.evolution
     offsets = trial_offsets(ev.trial_range, ev.trial_step)
     if kernels.enabled():
-        r, dyn = config.rewards, config.dynamics
+        r, dyn, veh = config.rewards, config.dynamics, config.vehicles
+        reach = contact_distance(config.collision.d_safe, veh.length, config.collision.distance)
         return kernels.mutate_best(
             obs.v, obs.gap, obs.v_leader, obs.v.sum(axis=1), obs.cooperation + a_causal, offsets,
-            obs.shape[1], r.safety_horizon, r.safety_base, r.efficiency_base, r.collision_penalty,
-            config.collision.d_safe, config.vehicles.length, dyn.v_min, dyn.v_max)
+            obs.shape[1], look_ahead(config), r.safety_base, r.efficiency_base,
+            trial_penalty(config), reach, veh.length, dyn.v_min, dyn.v_max)
     trials = obs.v[..., None] + offsets
     best = np.argmax(score_trials(obs, config, trials, a_causal), axis=-1)
     return np.take_along_axis(trials, best[..., None], axis=-1)[..., 0]
@@ -139,7 +152,8 @@ class CEGT:
 
     def decide(self, obs: Observation, draws: Draws) -> Decision:
         c = self.config.causal
-        a_causal = causal.adjustment(c.cm, draws.normal(Purpose.CAUSAL_NOISE), obs.c_bar)
+        a_causal = causal.adjustment(c.cm, draws.normal(Purpose.CAUSAL_NOISE), obs.c_bar,
+                                     obs.influence if c.adjustment == "own" else None)
         p_imitation = causal.imitation_probability(a_causal, c.alpha, c.beta)
         # R < P_imitation, decided as A_causal > threshold(R) (the same event; see causal).
         threshold = causal.imitation_threshold(draws.uniform(Purpose.STRATEGY), c.alpha, c.beta)

@@ -27,8 +27,9 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from ..config import Config
+from ..dynamics import contact_distance
 from ..random import Draws
-from ..rewards import contact_predicted, efficiency, predicted_gap, safety
+from ..rewards import contact_predicted, efficiency, look_ahead, predicted_gap, safety
 from ..road import gather
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 from .nash import selfish_payoff, trial_grid
@@ -112,9 +113,11 @@ def solve_pairs(obs: Observation, config: Config) -> PairGame:
     follows_me = gather(obs.leader, f, fill=-1) == np.arange(n)[None, :]
     shifts, diff_index, sum_index = lattice(config)
     d = predicted_gap(f_gap[..., None], obs.v[..., None] + shifts, v_f_now[..., None],
-                      r.safety_horizon)
+                      look_ahead(config))
+    reach = contact_distance(config.collision.d_safe, config.vehicles.length,
+                             config.collision.distance)
     t_gap = (w_s[:, None, None] * safety(d, r.safety_base)
-             + np.where(contact_predicted(d, config.collision.d_safe, config.vehicles.length),
+             + np.where(contact_predicted(d, reach, config.vehicles.length),
                         r.collision_penalty, 0.0))
     v_avg_sum = ((rest + obs.v + v_f_now)[..., None] + shifts) / n
     t_eff = w_e[:, None, None] * efficiency(1.0, v_avg_sum, r.efficiency_base)
@@ -165,7 +168,8 @@ def follower_response(obs: Observation, config: Config, game: PairGame) -> np.nd
 
 def runs_slice(obs: Observation, rows: slice) -> Observation:
     """The observation of some runs only (every field has the run axis first)."""
-    return replace(obs, **{f.name: getattr(obs, f.name)[rows] for f in fields(obs)})
+    return replace(obs, **{f.name: getattr(obs, f.name)[rows] for f in fields(obs)
+                           if getattr(obs, f.name) is not None})
 
 
 def plan(obs: Observation, config: Config) -> tuple[np.ndarray, np.ndarray]:
