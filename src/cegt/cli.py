@@ -37,8 +37,8 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="run policies on a scenario and write a results folder")
     s.add_argument("--scenario", default="case1",
-                   help="preset (case1, case2, case1-paper, case2-paper, highway, ring) or "
-                        "PATH.toml")
+                   help="preset (`cegt scenarios`: case1, case2, their -literal, -paper and "
+                        "-calibrated variants, highway, ring) or PATH.toml")
     s.add_argument("--policy", default=None,
                    help="policy or comma list: cegt,egt,nash,stackelberg,idm (default: the "
                         "configuration's run.policies)")
@@ -96,7 +96,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="a fast check: 4 s of simulated time instead of 10")
     pp.add_argument("--preset", default="default", metavar="NAME",
                     help="case presets: default (case1, case2) or NAME for case1-NAME, case2-NAME, "
-                         "e.g. calibrated (from `cegt calibrate`) or paper (the literal equations)")
+                         "e.g. literal (every equation as written), calibrated (from `cegt "
+                         "calibrate`) or paper (one-step look-ahead, unbounded acceleration)")
     pp.add_argument("--beside", default=None, metavar="DIR",
                     help="another `cegt paper` folder whose reproduction table is shown beside "
                          "this one (comparison.csv|md and a report section)")

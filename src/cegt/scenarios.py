@@ -1,4 +1,4 @@
-"""Scenario presets: the paper's two cases, their literal variants, and open roads for scale work."""
+"""Scenario presets: the paper's two cases, their literal and spec variants, and open roads."""
 
 from __future__ import annotations
 
@@ -29,14 +29,48 @@ def _case2() -> Config:
 
 
 def _paper(base: Config, name: str) -> Config:
-    """The equations taken literally: one-step look-ahead, no acceleration bound (SPEC.md)."""
+    """The first specification's `paper` variant: the equations as written but for its corrections.
+
+    One-step look-ahead (following dt) and no acceleration bound, as the paper; it keeps the
+    spec's negative safety base (D3) and the collision penalty in trial scoring (D5), so it is
+    not the literal paper: that is `_literal`.
+    """
     return dataclasses.replace(
         base,
         scenario=dataclasses.replace(base.scenario, name=name,
                                      description=base.scenario.description
-                                     + " (literal: one-step look-ahead, no acceleration bound)"),
-        rewards=dataclasses.replace(base.rewards, safety_horizon=base.dynamics.dt),
+                                     + " (one-step look-ahead, no acceleration bound; "
+                                       "negative safety base and penalty in trial scoring as "
+                                       "the default: not literal, see case*-literal)"),
+        rewards=dataclasses.replace(base.rewards, safety_horizon=base.dynamics.dt,
+                                    safety_horizon_steps=1),
         dynamics=dataclasses.replace(base.dynamics, a_min=-math.inf, a_max=math.inf),
+    )
+
+
+LITERAL_SAFETY_BASE = 100.0  # reward*m: eq. 11's "constant baseline reward", positive
+
+
+def _literal(base: Config, name: str) -> Config:
+    """Every equation of the paper as written (docs/model.md, Readings).
+
+    R_safety_base positive (eq. 11: "a constant baseline reward"; +100, the magnitude of the
+    default -100 and of P_collision, since the paper gives no value), trial scores without the
+    collision penalty (Algorithm 1's r_temp), a look-ahead of one step that follows dt, no
+    acceleration bound (eq. 2), and eq. 15's counting: consecutive pairs only, collisions counted
+    by steps in contact. What cannot be taken literally stays as in the default: the causal
+    correlation (eq. 8-9, a 0/0 as written; D1).
+    """
+    return dataclasses.replace(
+        base,
+        scenario=dataclasses.replace(base.scenario, name=name,
+                                     description=base.scenario.description
+                                     + " (literal: every equation as written)"),
+        rewards=dataclasses.replace(base.rewards, safety_base=LITERAL_SAFETY_BASE,
+                                    safety_horizon_steps=1, penalty_in_trials=False),
+        dynamics=dataclasses.replace(base.dynamics, a_min=-math.inf, a_max=math.inf),
+        collision=dataclasses.replace(base.collision, pairs="consecutive"),
+        metrics=dataclasses.replace(base.metrics, collision_count="contact_steps"),
     )
 
 
@@ -70,6 +104,8 @@ PRESETS = {
     "case2": _case2,
     "case1-paper": lambda: _paper(_case1(), "case1-paper"),
     "case2-paper": lambda: _paper(_case2(), "case2-paper"),
+    "case1-literal": lambda: _literal(_case1(), "case1-literal"),
+    "case2-literal": lambda: _literal(_case2(), "case2-literal"),
     "highway": _highway,
     "ring": _ring,
 }
