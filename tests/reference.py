@@ -1,13 +1,16 @@
 """A slow, literal, per-vehicle reference of Algorithms 1 and 2 (policies `cegt` and `egt`).
 
-Written from the paper (`shared/paper/cegt-paper.tex`) and SPEC.md with plain Python loops over
-steps and vehicles and scalar `math`, as an independent check of the vectorised engine. The only
+Written from the paper (arXiv 2509.07411) and the project's first specification with plain Python
+loops over steps and vehicles and scalar `math`, as an independent check of the vectorised engine. The only
 things taken from the package are the configuration and the counter-based random numbers
 (`cegt.random.uniform` / `normal`, called with scalars on the engine's coordinates: the step index
 is the index of the state being produced, the vehicle its 0-based index, initial draws at step 0).
 
 Where the paper and SPEC.md leave a choice open, this file follows the interpretation written in
-docs/model.md; each such place is marked "interpretation".
+docs/model.md; each such place is marked "interpretation". The reading switches of docs/model.md
+("Readings": look-ahead in steps, penalty in trials, contact distance, consecutive pairs, collision
+counting, R2, R3, R5, the reward without A_causal) are followed where their equation is used,
+each marked "reading".
 
 One step, from state t to state t + 1 (Algorithm 2, SPEC.md 2):
   1. x(t+1) = x(t) + v(t) dt (eq. 1); a follower is held `min_spacing` behind its leader of the last
@@ -246,6 +249,11 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
                             config.evolution)
     col, lc, w = config.collision, config.lane_change, config.road.lane_width
     n, length, dt = veh.n_vehicles, veh.length, dyn.dt
+    # Reading: a look-ahead of whole steps follows dt; the contact distance is a centre distance
+    # (d_safe) or a bumper gap (d_safe + length between centres).
+    horizon = rw.safety_horizon_steps * dt if rw.safety_horizon_steps else rw.safety_horizon
+    reach = col.d_safe + length if col.distance == "gap" else col.d_safe
+    contact_steps = config.metrics.collision_count == "contact_steps"
 
     lane, x, v = initial_placement(config, seed, run)
     target = list(lane)
@@ -259,6 +267,8 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
     hist_p: list[list[float]] = [[] for _ in range(n)]
     hist_r: list[list[float]] = [[] for _ in range(n)]
     c_bar = 0.0
+    influence = [0.0] * n  # C_i of the last step
+    causal_sum = 0.0  # A_causal summed over steps and vehicles
     c_low = c_high = 0.0
     contact_before: set[tuple[int, int]] = set()
     total_sum = 0.0
@@ -315,7 +325,7 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         ay = [lat[i][2] for i in range(n)]
 
         # 2. Leaders at the new positions.
-        leader, _, gap, _ = neighbours(x, lane, target, length)
+        leader, follower, gap, _ = neighbours(x, lane, target, length)
         v_leader_now = [v[leader[i]] if leader[i] >= 0 else 0.0 for i in range(n)]
 
         # 3. Algorithm 1 for every vehicle.
@@ -328,7 +338,9 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         a_causal, p_imit, kind, v_target = [0.0] * n, [0.0] * n, [0] * n, [0.0] * n
         for i in range(n):
             if policy == "cegt":
-                a_causal[i] = cz.cm * N01(seed, run, t, i, Purpose.CAUSAL_NOISE) + c_bar  # eq. 16
+                # eq. 16; reading R2: each vehicle's own C_i instead of the mean.
+                own = influence[i] if cz.adjustment == "own" else c_bar
+                a_causal[i] = cz.cm * N01(seed, run, t, i, Purpose.CAUSAL_NOISE) + own
                 p_imit[i] = sigmoid(a_causal[i], cz.alpha, cz.beta)  # eq. 17
             else:
                 a_causal[i], p_imit[i] = 0.0, ev.p_imitation
@@ -349,11 +361,13 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
                     trial = v[i] + k * ev.trial_step
                     if not dyn.v_min <= trial <= dyn.v_max:  # eq. 24
                         continue
-                    d = gap[i] + (v_leader_now[i] - trial) * rw.safety_horizon
+                    d = gap[i] + (v_leader_now[i] - trial) * horizon
                     v_avg = (sum_v - v[i] + trial) / n
+                    # Reading: Algorithm 1's r_temp has no penalty (penalty_in_trials false).
+                    hit = rw.penalty_in_trials and d + length < reach
                     score = (safety_reward(d, rw.safety_base)
                              + efficiency_reward(trial, v_avg, rw.efficiency_base)
-                             + (rw.collision_penalty if d + length < col.d_safe else 0.0)
+                             + (rw.collision_penalty if hit else 0.0)
                              + (coop[i] + a_causal[i]))
                     # Strictly better wins; on a tie the trial closer to v (the slower already
                     # holds at equal distance, being visited first).
@@ -372,8 +386,13 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         pairs = []
         for i in range(n):
             for j in range(i + 1, n):
-                if abs(x[i] - x[j]) < col.d_safe and abs(y[i] - y[j]) < col.lateral_threshold:
+                if abs(x[i] - x[j]) < reach and abs(y[i] - y[j]) < col.lateral_threshold:
                     back, front = (i, j) if (x[i], i) < (x[j], j) else (j, i)
+                    # Reading: only a vehicle and the one directly ahead (d_i,i+1 of eq. 15).
+                    if col.pairs == "consecutive" and not (
+                            leader[back] == front or follower[front] == back
+                            or leader[front] == back or follower[back] == front):
+                        continue
                     pairs.append((back, front))
         v = list(v_new)
         for back, front in pairs:  # Algorithm 2's handling, from the speeds before it
@@ -387,7 +406,8 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         contact_now = {(min(p), max(p)) for p in pairs}
         fresh = contact_now - contact_before  # one event per entry into contact
         events = len(fresh)
-        for pair in fresh:
+        # Reading: the collision columns count steps in contact (eq. 15, 33) instead of events.
+        for pair in (pairs if contact_steps else fresh):
             for i in pair:
                 out.vehicle_events[i] += 1
         contact_before = contact_now
@@ -399,18 +419,20 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         r_safe, r_eff, r_col, reward = [], [], [], []
         for i in range(n):
             vl = v[leader[i]] if leader[i] >= 0 else 0.0
-            d = gap[i] + (vl - v[i]) * rw.safety_horizon
+            d = gap[i] + (vl - v[i]) * horizon
             r_safe.append(safety_reward(d, rw.safety_base))
             r_eff.append(efficiency_reward(v[i], v_mean, rw.efficiency_base))
             r_col.append(rw.collision_penalty * in_pairs[i])
             reward.append(r_safe[i] + r_eff[i] + coop[i] + a_causal[i] + r_col[i])
         cum = [cum[i] + reward[i] for i in range(n)]
+        causal_sum += math.fsum(a_causal)
 
         # The causal module (eq. 5-6): history of (x, r_s) up to this step, two passes.
         influence = []
         for i in range(n):
-            hist_p[i].append(x[i])
-            hist_r[i].append(reward[i])
+            # Readings R5 (positions p(k)/k) and R3 (the cumulative reward).
+            hist_p[i].append(x[i] / t if cz.positions == "per_step" else x[i])
+            hist_r[i].append(cum[i] if cz.reward_history == "cumulative" else reward[i])
             lo = 0 if cz.window == 0 else max(0, len(hist_p[i]) - cz.window)
             influence.append(cz.w_c * pearson(hist_p[i][lo:], hist_r[i][lo:]))
         c_bar = sum(influence) / n
@@ -452,7 +474,9 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         out.steps["collision_events"].append(events)
         prev_reward = reward
 
-    out.summary = summarise(out, config, events_total, contact_total)
+    out.summary = summarise(out, config, contact_total if contact_steps else events_total,
+                            contact_total)
+    out.summary["total_reward_no_causal"] = out.summary["total_reward"] - causal_sum
     return out
 
 
