@@ -151,7 +151,8 @@ def test_config_is_read_as_data_only(tmp_path):
     """A TOML file cannot name code to run: a string that looks like code stays a string, and a
     field that would need code is a ConfigError."""
     path = tmp_path / "c.toml"
-    path.write_text('[scenario]\ndescription = "__import__(\'os\').system(\'touch pwned\')"\n'
+    path.write_text('[scenario]\nname = "case1"\n'
+                    'description = "__import__(\'os\').system(\'touch pwned\')"\n'
                     '[run]\npolicies = "cegt"\n')
     config = cegt.scenarios.resolve(str(path))
     assert config.scenario.description.startswith("__import__")

@@ -6,7 +6,7 @@ import dataclasses
 import math
 from pathlib import Path
 
-from .config import Config, ConfigError, from_dict, read_toml, ring_length, validate
+from .config import SECTIONS, Config, ConfigError, from_dict, read_toml, ring_length, validate
 
 
 def _case1() -> Config:
@@ -126,7 +126,7 @@ def preset(name: str) -> Config:
 
 
 def resolve(scenario: str) -> Config:
-    """A preset name, or a path to a TOML file (partial files override the defaults)."""
+    """A preset name, or a path to a TOML file (`from_file`)."""
     if scenario in PRESETS:
         return preset(scenario)
     if scenario.endswith(".toml") or Path(scenario).exists():
@@ -135,10 +135,36 @@ def resolve(scenario: str) -> Config:
             path = path / "config.toml"
         if not path.exists():
             raise ConfigError(f"scenario {scenario!r}: no such file")
-        data = read_toml(path)
-        name = data.get("scenario", {}).get("name") if isinstance(data.get("scenario"), dict) else None
-        # A partial file starts from the preset it names, so `[scenario] name = "case2"` plus one
-        # changed field means "case2 with that field changed".
-        return from_dict(data, PRESETS[name]() if isinstance(name, str) and name in PRESETS
-                         else None)
+        return from_file(path)
     return preset(scenario)
+
+
+def missing_fields(data: dict) -> list[str]:
+    """The section.field keys of a configuration that a TOML table `data` does not set."""
+    return [f"{name}.{f.name}" for name, cls in SECTIONS.items() for f in dataclasses.fields(cls)
+            if not (isinstance(data.get(name), dict) and f.name in data[name])]
+
+
+def from_file(path: Path) -> Config:
+    """The configuration of a TOML file: the preset its `[scenario] name` names, with the fields
+    the file sets changed ("case2 with that field changed"), or, naming no preset, a complete
+    configuration (every field, as `cegt config` and `cegt simulate --out` write it).
+
+    Anything else is a mistake, never a silent Case 1: an empty file, a file of only
+    `cegt_version` or `[scenario] description`, a name that is not a preset (a typo), each with
+    some fields missing. The fields are checked first, so a bad value is named as such.
+    """
+    data = read_toml(path)
+    section = data.get("scenario")
+    name = section.get("name") if isinstance(section, dict) else None
+    if isinstance(name, str) and name in PRESETS:
+        return from_dict(data, PRESETS[name]())
+    config = from_dict(data)  # the fields' own errors first
+    missing = missing_fields(data)
+    if missing:
+        said = (f"[scenario] name = {name!r} is not a preset" if isinstance(name, str)
+                else "names no preset ([scenario] name)")
+        raise ConfigError(f"{path}: {said} and is not a complete configuration ({len(missing)} "
+                          f"field(s) missing, e.g. {missing[0]}); name one of {', '.join(PRESETS)}"
+                          " or set every field (`cegt config NAME` writes one)")
+    return config
