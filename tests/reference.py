@@ -406,7 +406,7 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         contact_now = {(min(p), max(p)) for p in pairs}
         fresh = contact_now - contact_before  # one event per entry into contact
         events = len(fresh)
-        # Reading: the collision columns count steps in contact (eq. 15, 33) instead of events.
+        # Reading: the collision columns count steps in contact (eq. 15, 31) instead of events.
         for pair in (pairs if contact_steps else fresh):
             for i in pair:
                 out.vehicle_events[i] += 1

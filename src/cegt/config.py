@@ -142,7 +142,7 @@ class Collision:
                            "|x_i - x_j|, or the bumper gap |x_i - x_j| - vehicles.length")
     pairs: str = _f("any", choices=("any", "consecutive"),
                     doc="pairs that can collide: any two vehicles (eq. 32), or a vehicle and the "
-                        "one ahead of it only (d_i,i+1 of eq. 15, 31, Algorithm 2)")
+                        "one ahead of it only (d_i,i+1 of eq. 15, 29, Algorithm 2)")
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ class Metrics:
     ttc_threshold: float = _f(4.0, "s", gt=0, doc="safety threshold on time-to-collision")
     collision_count: str = _f("events", choices=("events", "contact_steps"),
                               doc="what the `collisions` columns count: entries into contact, or "
-                                  "steps in contact per pair (eq. 15, 33)")
+                                  "steps in contact per pair (eq. 15, 31)")
 
 
 @dataclass(frozen=True)

@@ -86,7 +86,7 @@ def contact_distance(d_safe: float, length: float, reading: str) -> float:
     """The centre distance below which two vehicles are in contact (eq. 31-32).
 
     The paper writes |x_i - x_j| < d_safe (eq. 32) and calls d_i,i+1 "the distance between
-    vehicle i and vehicle i+1" (eq. 31); read as the distance between centres (`collision.distance
+    vehicle i and vehicle i+1" (eq. 29); read as the distance between centres (`collision.distance
     = "centre"`, the default) the threshold is d_safe, read as the bumper gap (`"gap"`) it is
     d_safe + the vehicle length. Every contact test (detection, trial scoring) compares centre
     distances with this value.
@@ -96,7 +96,7 @@ def contact_distance(d_safe: float, length: float, reading: str) -> float:
 
 def consecutive_only(pairs: Pairs, leader: np.ndarray, follower: np.ndarray) -> Pairs:
     """The pairs of a vehicle and the one directly ahead of it (its leader, or it is the leader's
-    follower): C_i,i+1 of eq. 15, d_i,i+1 of eq. 31 and Algorithm 2 (`collision.pairs =
+    follower): C_i,i+1 of eq. 15, d_i,i+1 of eq. 29 and Algorithm 2 (`collision.pairs =
     "consecutive"`). A pair further apart in the queue (possible when d_safe exceeds a vehicle
     length plus a gap) does not collide under this reading."""
     if pairs.run.size == 0:
