@@ -9,38 +9,20 @@ Compilation is cached on disk (numba's `cache=True`).
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-from . import causal, random
-
-# With Intel's SVML installed (the icc_rt package) numba may vectorise libm calls with SVML, which
-# rounds differently. The kernels call no libm function but sqrt (correctly rounded either way);
-# this keeps it so should one be added (read when numba loads).
-os.environ.setdefault("NUMBA_DISABLE_INTEL_SVML", "1")
-try:
-    import numba
-except ImportError:  # numba is a dependency, but the numpy path keeps working without it
-    numba = None
-
-
-def enabled() -> bool:
-    """Whether the compiled kernels are used (numba importable and not switched off)."""
-    return numba is not None and os.environ.get("CEGT_KERNELS", "numba") != "numpy"
-
-
-def _jit(function, **options):
-    """`function` compiled (cached on disk) when numba is there, else itself (never called then).
-
-    numpy's error model: a float division by zero gives inf or NaN as in numpy, not an exception
-    (and no test on every division). Helpers that allocate nothing are compiled with
-    `_nrt=False`, without numba's runtime: it would count references to every array they are
-    handed (atomic operations; at four vehicles a run, a third of the compiled step). Each Python
-    function has one compiled flavour, as numba's cache does not tell flavours apart."""
-    if numba is None:
-        return function
-    return numba.njit(cache=True, nogil=True, error_model="numpy", **options)(function)
+from . import causal
+from .jit import enabled, numba  # noqa: F401  (kernels.enabled, kernels.numba: public names)
+from .jit import jit as _jit
+from .random import (  # noqa: F401  (the compiled draws live with the numpy ones: re-exported)
+    _cos_2pi,
+    _log,
+    _run_stream,
+    _uniform_of,
+    normal_grid,
+    stream_head,
+    uniform_grid,
+)
 
 
 def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
@@ -225,120 +207,6 @@ def neighbours(x, lane, target, length, period=None):
                                 float(period) if period is not None else 0.0)
 
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-
-
-def _mix_py(z):
-    z = z + _GOLDEN
-    z = (z ^ (z >> np.uint64(30))) * _M1
-    z = (z ^ (z >> np.uint64(27))) * _M2
-    return z ^ (z >> np.uint64(31))
-
-
-_mix = numba.njit(cache=True, inline="always")(_mix_py) if numba is not None else _mix_py
-
-
-def _run_stream_py(head, run, step):
-    """The hash chain of cegt.random up to (run, step), `head` = _mix(seed ^ purpose << 48)."""
-    return _mix(_mix(head ^ np.uint64(run)) ^ np.uint64(step))
-
-
-_run_stream = _jit(_run_stream_py, inline="always")
-
-
-def _unit_py(z):
-    """cegt.random.uniform of 64 hashed bits: their top 53 as a fraction of 2^53."""
-    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
-
-
-_unit = _jit(_unit_py, inline="always")
-
-
-def _draw_of_py(key, draw):
-    """Draw `draw` of a vehicle whose hash chain so far is `key` = _mix(stream ^ vehicle)."""
-    return _unit(_mix(key ^ np.uint64(draw)))
-
-
-_draw_of = _jit(_draw_of_py, inline="always")
-
-
-def _uniform_of_py(stream, vehicle, draw):
-    """cegt.random.uniform of one vehicle from its run's stream (see _run_stream)."""
-    return _draw_of(_mix(stream ^ np.uint64(vehicle)), draw)
-
-
-_uniform_of = _jit(_uniform_of_py, inline="always")
-
-
-def _uniform_grid(head, runs, steps, n, draw, out):
-    """cegt.random.uniform on the (steps, runs, vehicles) grid `out`: the same hash chain from
-    `head` (stream_head)."""
-    for t in range(steps.size):
-        for b in range(runs.size):
-            stream = _run_stream(head, runs[b], steps[t])
-            for i in range(n):
-                out[t, b, i] = _uniform_of(stream, i, draw)
-    return out
-
-
-_uniform_grid_compiled = _jit(_uniform_grid)
-
-
-def _grid_args(runs, steps, n, out):
-    """The arguments common to the grid kernels, and whether `steps` was a single step."""
-    steps_ = np.atleast_1d(np.asarray(steps, dtype=np.int64))
-    runs_ = np.ascontiguousarray(runs, dtype=np.int64)
-    if out is None:
-        out = np.empty((steps_.size, runs_.size, n))
-    return runs_, steps_, np.int64(n), out, np.ndim(steps) == 0
-
-
-def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int, draw: int = 0,
-                 out: np.ndarray | None = None) -> np.ndarray:
-    """Uniforms of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
-    `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
-    runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
-    _uniform_grid_compiled(stream_head(seed, purpose), runs, steps_, n, np.int64(draw), out)
-    return out[0] if one else out
-
-
-_log = _jit(random.log_positive, inline="always")
-_cos_2pi = _jit(random.cos_2pi, inline="always")
-
-
-def _normal_grid(head, runs, steps, n, out):
-    """cegt.random.normal on the (steps, runs, vehicles) grid `out`, from `head` (stream_head).
-    Two passes over one array: each draw's hash key (its run's stream and vehicle, as bits), then
-    the uniforms and Box-Muller of every key in one branch-free loop that the compiler vectorises."""
-    keys = out.reshape(-1).view(np.uint64)
-    m = 0
-    for t in range(steps.size):
-        for b in range(runs.size):
-            stream = _run_stream(head, runs[b], steps[t])
-            for i in range(n):
-                keys[m] = stream ^ np.uint64(i)
-                m += 1
-    for k in range(keys.size):  # in place, so the loop reads and writes one array
-        z = _mix(keys[k])
-        u1, u2 = _draw_of(z, 0), _draw_of(z, 1)
-        keys[k] = np.float64(np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)).view(np.uint64)
-    return out
-
-
-_normal_grid_compiled = _jit(_normal_grid)
-
-
-def normal_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
-                out: np.ndarray | None = None) -> np.ndarray:
-    """Normals of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
-    `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
-    runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
-    _normal_grid_compiled(stream_head(seed, purpose), runs, steps_, n, out)
-    return out[0] if one else out
-
-
 def _imitation_threshold(u, alpha, beta):
     """causal.imitation_threshold (beta != 0) in place over a grid of strategy draws."""
     flat = u.reshape(-1)
@@ -508,12 +376,6 @@ def _pairwise_scratch_py():
 
 
 pairwise_scratch = _jit(_pairwise_scratch_py)
-
-
-def stream_head(seed: int, purpose: int) -> np.uint64:
-    """The seed-and-purpose part of the hash chain of cegt.random (see _run_stream)."""
-    with np.errstate(over="ignore"):
-        return _mix_py(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
 
 
 def _accumulate(v, ttc, gap, kind, events, threshold, v_sum, min_ttc, min_gap, below, any_below,

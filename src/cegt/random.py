@@ -3,7 +3,8 @@
 No generator state is carried between calls, so a run's draws do not depend on how runs are batched,
 on the number of workers, or on which other runs are simulated beside it. The hash is SplitMix64's
 finaliser applied to each coordinate in turn (Steele, Lea and Flood 2014), which passes BigCrush as a
-counter-based generator.
+counter-based generator. The module holds both forms of every draw: over numpy arrays, and compiled
+one value at a time (for the compiled step and the grids of a block of steps), with the same bits.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from __future__ import annotations
 from enum import IntEnum
 
 import numpy as np
+
+from .jit import enabled, jit, numba
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -34,6 +37,7 @@ class Purpose(IntEnum):
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser of z + golden ratio: of an array (numpy) or one uint64 (compiled)."""
     z = (z + _GOLDEN)
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
@@ -118,6 +122,118 @@ def normal(seed, run, step, vehicle, purpose) -> np.ndarray:
                       uniform(seed, run, step, vehicle, purpose, 1))
 
 
+# ---------------------------------------------------------------- the same draws, compiled
+# The hash chain above, one value at a time, for the compiled step (cegt.fused) and the grids of a
+# block of steps; each gives the numpy functions' bits (tests/test_kernels.py, test_random.py).
+
+_mix_compiled = numba.njit(cache=True, inline="always")(_mix) if numba is not None else _mix
+
+
+def _run_stream_py(head, run, step):
+    """The hash chain of `bits` up to (run, step), `head` = stream_head(seed, purpose)."""
+    return _mix_compiled(_mix_compiled(head ^ np.uint64(run)) ^ np.uint64(step))
+
+
+_run_stream = jit(_run_stream_py, inline="always")
+
+
+def _unit_py(z):
+    """`uniform` of 64 hashed bits: their top 53 as a fraction of 2^53."""
+    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
+
+
+_unit = jit(_unit_py, inline="always")
+
+
+def _draw_of_py(key, draw):
+    """Draw `draw` of a vehicle whose hash chain so far is `key` = _mix(stream ^ vehicle)."""
+    return _unit(_mix_compiled(key ^ np.uint64(draw)))
+
+
+_draw_of = jit(_draw_of_py, inline="always")
+
+
+def _uniform_of_py(stream, vehicle, draw):
+    """`uniform` of one vehicle from its run's stream (see _run_stream)."""
+    return _draw_of(_mix_compiled(stream ^ np.uint64(vehicle)), draw)
+
+
+_uniform_of = jit(_uniform_of_py, inline="always")
+
+
+def stream_head(seed: int, purpose: int) -> np.uint64:
+    """The seed-and-purpose part of the hash chain of `bits` (see _run_stream)."""
+    with np.errstate(over="ignore"):
+        return _mix(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
+
+
+def _uniform_grid(head, runs, steps, n, draw, out):
+    """`uniform` on the (steps, runs, vehicles) grid `out`: the same hash chain from `head`
+    (stream_head)."""
+    for t in range(steps.size):
+        for b in range(runs.size):
+            stream = _run_stream(head, runs[b], steps[t])
+            for i in range(n):
+                out[t, b, i] = _uniform_of(stream, i, draw)
+    return out
+
+
+_uniform_grid_compiled = jit(_uniform_grid)
+
+
+def _grid_args(runs, steps, n, out):
+    """The arguments common to the grid kernels, and whether `steps` was a single step."""
+    steps_ = np.atleast_1d(np.asarray(steps, dtype=np.int64))
+    runs_ = np.ascontiguousarray(runs, dtype=np.int64)
+    if out is None:
+        out = np.empty((steps_.size, runs_.size, n))
+    return runs_, steps_, np.int64(n), out, np.ndim(steps) == 0
+
+
+def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int, draw: int = 0,
+                 out: np.ndarray | None = None) -> np.ndarray:
+    """Uniforms of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
+    `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
+    runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
+    _uniform_grid_compiled(stream_head(seed, purpose), runs, steps_, n, np.int64(draw), out)
+    return out[0] if one else out
+
+
+_log = jit(log_positive, inline="always")
+_cos_2pi = jit(cos_2pi, inline="always")
+
+
+def _normal_grid(head, runs, steps, n, out):
+    """`normal` on the (steps, runs, vehicles) grid `out`, from `head` (stream_head).
+    Two passes over one array: each draw's hash key (its run's stream and vehicle, as bits), then
+    the uniforms and Box-Muller of every key in one branch-free loop that the compiler vectorises."""
+    keys = out.reshape(-1).view(np.uint64)
+    m = 0
+    for t in range(steps.size):
+        for b in range(runs.size):
+            stream = _run_stream(head, runs[b], steps[t])
+            for i in range(n):
+                keys[m] = stream ^ np.uint64(i)
+                m += 1
+    for k in range(keys.size):  # in place, so the loop reads and writes one array
+        z = _mix_compiled(keys[k])
+        u1, u2 = _draw_of(z, 0), _draw_of(z, 1)
+        keys[k] = np.float64(np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)).view(np.uint64)
+    return out
+
+
+_normal_grid_compiled = jit(_normal_grid)
+
+
+def normal_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
+                out: np.ndarray | None = None) -> np.ndarray:
+    """Normals of every (step, run, vehicle): shape (steps, runs, n), or (runs, n) for one step.
+    `out`: a C-contiguous float array of shape (steps, runs, n) to fill."""
+    runs, steps_, n, out, one = _grid_args(runs, steps, n, out)
+    _normal_grid_compiled(stream_head(seed, purpose), runs, steps_, n, out)
+    return out[0] if one else out
+
+
 class Draws:
     """The draws of one step for a batch of runs: arrays shaped (runs, vehicles) or (runs,)."""
 
@@ -129,25 +245,19 @@ class Draws:
 
     def _compiled(self) -> bool:
         """Whether the compiled grids make this step's draws (they take unsigned coordinates)."""
-        from . import kernels
-
-        return kernels.enabled() and self.step >= 0 and self.seed >= 0
+        return enabled() and self.step >= 0 and self.seed >= 0
 
     def uniform(self, purpose: Purpose, draw: int = 0) -> np.ndarray:
-        from . import kernels
-
         if self._compiled():
-            return kernels.uniform_grid(self.seed, int(purpose), self._run[:, 0], self.step,
-                                        self._vehicle.shape[1], draw)
+            return uniform_grid(self.seed, int(purpose), self._run[:, 0], self.step,
+                                self._vehicle.shape[1], draw)
         return uniform(self.seed, self._run, self.step, self._vehicle, purpose, draw)
 
     def normal(self, purpose: Purpose) -> np.ndarray:
         """N(0, 1) by Box-Muller, as `normal`."""
-        from . import kernels
-
         if self._compiled():
-            return kernels.normal_grid(self.seed, int(purpose), self._run[:, 0], self.step,
-                                       self._vehicle.shape[1])
+            return normal_grid(self.seed, int(purpose), self._run[:, 0], self.step,
+                               self._vehicle.shape[1])
         return box_muller(self.uniform(purpose, 0), self.uniform(purpose, 1))
 
     def normal_per_run(self, purpose: Purpose) -> np.ndarray:
