@@ -14,6 +14,8 @@ import pytest
 
 import cegt
 
+from cegt.storage import Pool
+
 engine = import_module("cegt.simulate")  # the module (cegt.simulate is also the function)
 
 KW = dict(policies="cegt,egt,idm", runs=5, seed=4, duration=3.0)
@@ -85,32 +87,54 @@ def test_record_every_on_the_command_line(tmp_path):
     assert not (tmp_path / "c").exists()
 
 
-def test_storage_is_reused_only_once_nothing_refers_to_it():
-    shape = (3, 7, 5)  # a shape no other test records
-    first = engine.reusable_empty(shape)
-    key, view = id(first), first[1:]  # (the pool holds `first`, so its id stays its own)
-    del first
-    assert id(engine.reusable_empty(shape)) != key  # its view is alive
-    del view
-    assert id(engine.reusable_empty(shape, np.int64)) != key  # another dtype
-    assert id(engine.reusable_empty(shape)) == key
+def test_the_pool_hands_out_an_array_only_after_its_owner_gave_it_back():
+    pool = Pool()
+    shape = (3, 7, 5)
+    first = pool.take(shape)
+    assert pool.take(shape) is not first  # taken, not given back: never handed out again
+    pool.give(first[1:])  # a view: its memory belongs to `first`, so it is not kept
+    assert pool.take(shape) is not first
+    pool.give(first, first)  # given twice: kept once
+    assert pool.take(shape, np.int64) is not first  # another dtype
+    assert pool.take(shape) is first
+    assert pool.take(shape) is not first  # it left the pool when it was taken
 
 
-def test_batches_in_reused_storage_give_the_same_results():
-    """The second batch of a shape writes into the first one's storage once that is released,
-    and must not touch a batch that is still held."""
+def _case2(runs: int):
     from cegt.api import resolve_config
     from cegt.policies import make_policy
 
-    config = resolve_config("case2", "cegt", 6, 0, 3.0, [])
-    policy, runs = make_policy("cegt", config), np.arange(6)
+    config = resolve_config("case2", "cegt", runs, 0, 3.0, [])
+    return config, make_policy("cegt", config)
+
+
+def test_a_held_batch_is_never_overwritten_and_released_storage_gives_the_same_results():
+    """The storage of a batch whose result is held is never handed to a later batch; once the
+    result is released, the next batch of that shape writes into it, with the same results."""
+    config, policy = _case2(6)
+    runs = np.arange(6)
     first = engine.simulate_batch(config, policy, 0, runs)
     held = {k: v.copy() for k, v in first.trajectories.items()}
-    second = engine.simulate_batch(config, policy, 0, runs + 6)  # while `first` is held
+    for offset in (6, 12):  # later batches, released at once: they reuse each other's storage
+        later = engine.simulate_batch(config, policy, 0, runs + offset)
+        assert not any(np.shares_memory(a, b) for a in later.storage for b in first.storage)
+        later.release()
     for name, values in held.items():
         assert np.array_equal(first.trajectories[name], values, equal_nan=True), name
-    del first
-    again = engine.simulate_batch(config, policy, 0, runs)  # into released storage
+    storage = list(first.storage)
+    first.release()
+    assert first.trajectories == {} and first.storage == []
+    again = engine.simulate_batch(config, policy, 0, runs)  # into the released storage
+    assert any(a is b for a in again.storage for b in storage)
     for name, values in held.items():
         assert np.array_equal(again.trajectories[name], values, equal_nan=True), name
-    assert second.trajectories["x"].shape == again.trajectories["x"].shape
+
+
+def test_held_results_of_the_api_survive_later_simulations():
+    """api.simulate releases a batch's storage once its tables are made: the tables are copies
+    (one run is the shape whose reshapes are views of the storage)."""
+    first = cegt.simulate("case2", "cegt", runs=1, seed=0, duration=3.0)
+    copy = first.trajectories.copy(deep=True)
+    for seed in (1, 2):
+        cegt.simulate("case2", "cegt", runs=1, seed=seed, duration=3.0)
+    pd.testing.assert_frame_equal(first.trajectories, copy, check_exact=True)

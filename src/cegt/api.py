@@ -81,6 +81,7 @@ def simulate(scenario: str | Config = "case1", policies: str | Iterable[str] | N
                 sink = writer.sink(name, chunk) if out is not None else None
                 batch = simulate_batch(config, policy, config.run.seed, chunk, on_step, sink=sink)
                 parts.append(tables(config, name, batch, config.run.seed, config.run.policies))
+                batch.release()  # the tables hold copies: its storage serves the next batch
         if out is not None:
             return writer.close(parts, version())
     return Results(config=config, version=version(), **concat(parts))

@@ -3,7 +3,7 @@
 Each case runs in a fresh subprocess, so its peak resident memory is its own; the time is the
 median over repetitions of the simulation alone (start-up, compilation and tables excluded; each
 repetition's time is listed too: the first of a process pays for fresh memory, later ones reuse
-the storage a released batch leaves, as a long study does, simulate.reusable_empty). The
+the storage a released batch leaves, as a long study does, cegt.storage). The
 references, measured in the same invocation: the literal per-vehicle implementation of the tests
 (`tests/reference.py`, when the source tree is present) and SUMO's own Krauss model driving the
 same road and vehicle count through libsumo (when the extra `cegt[sumo]` is installed).
@@ -121,8 +121,9 @@ def measure(case: Case) -> dict:
         simulate_batch(config, p, 0, runs[:1])  # compile and warm up
         for _ in range(case.repetitions):
             start = time.perf_counter()
-            simulate_batch(config, p, 0, runs)
+            batch = simulate_batch(config, p, 0, runs)
             times.append(time.perf_counter() - start)
+            batch.release()  # as api.simulate does once its tables are made
     seconds = statistics.median(times)
     vehicle_steps = case.vehicles * case.runs * config.n_steps
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

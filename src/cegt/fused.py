@@ -23,8 +23,10 @@ from .config import Config
 from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of, numba
 from .policies.base import DecisionKind, trial_offsets
+from .policies.cegt import CEGT
+from .policies.egt import EGT
 from .random import Purpose
-from .simulate import reusable_empty
+from .storage import POOL
 
 ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
@@ -33,9 +35,6 @@ IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
 
 def supports(config: Config, policy, advance) -> bool:
     """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
-    from .policies.cegt import CEGT
-    from .policies.egt import EGT
-
     window = config.causal.window
     return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT)
             and (window == 0 or window > config.n_steps))
@@ -476,7 +475,7 @@ class Loop:
         c, b, n = self.config, *self.x.shape
         steps = np.arange(self.step_index + 1, self.step_index + count + 1)
         if self.draws is None:  # the draws of a block, made in place (fresh memory costs faults)
-            self.draws = reusable_empty((3 if self.cegt else 1, BLOCK, b, n))
+            self.draws = POOL.take((3 if self.cegt else 1, BLOCK, b, n))
         imitation_noise = kernels.normal_grid(self.seed, int(Purpose.IMITATION_NOISE), self.runs,
                                               steps, n, out=self.draws[0, :count])
         if self.cegt:
@@ -508,3 +507,9 @@ class Loop:
                                              c.causal.beta,
                                              out=recorder.floats[held, at["p_imitation"]])
         recorder.commit(steps, slots, dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True)))
+
+    def release(self) -> None:
+        """Give the draw buffer back (storage.POOL) once the batch is done: nothing outside the
+        loop ever sees it (thresholds and noise are read by the compiled step alone)."""
+        draws, self.draws = self.draws, None
+        POOL.give(draws)

@@ -11,19 +11,18 @@ One step, from state t to t+1:
 
 from __future__ import annotations
 
-import sys
-import threading
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
 
-from . import causal, dynamics, lanechange, metrics, rewards
+from . import causal, dynamics, fused, lanechange, metrics, rewards
 from .config import Config
 from .policies.base import Decision, Observation, Policy
 from .random import Draws, Purpose, normal
 from .road import Neighbours, gather, lane_neighbours, neighbours, period_of, spacing, wrap
 from .state import State, initial_state
+from .storage import POOL
 
 # ---------------------------------------------------------------- lane changes (eq. 27-28, SPEC 6)
 
@@ -273,31 +272,6 @@ def field_dtype(name: str):
     return _NARROW.get(name, np.int64) if name in INT_FIELDS else np.float64
 
 
-POOL_BYTES = 1 << 28  # at most this much storage of released batches is kept for the next ones
-_pool: list[np.ndarray] = []
-_pool_lock = threading.Lock()
-
-
-def reusable_empty(shape: tuple[int, ...], dtype=np.float64) -> np.ndarray:
-    """np.empty(shape, dtype), reusing the storage of an earlier batch once nothing refers to it.
-
-    Fresh memory costs a page fault and the kernel's zeroing per page, a tenth of a Case 1 batch
-    (80 MB recorded); a study runs batch after batch of one shape, each released before the next.
-    An array is free when only the pool holds it (no recorder, result or view of it); the lock
-    makes taking one atomic between threads. The newest arrays are kept, up to POOL_BYTES."""
-    dtype = np.dtype(dtype)
-    with _pool_lock:
-        for array in _pool:
-            if array.shape == tuple(shape) and array.dtype == dtype and sys.getrefcount(array) == 3:
-                return array  # 3: the pool's list, the loop variable and getrefcount's argument
-        array = np.empty(shape, dtype)
-        if array.nbytes <= POOL_BYTES:
-            _pool.append(array)
-            while sum(a.nbytes for a in _pool) > POOL_BYTES:
-                _pool.pop(0)
-        return array
-
-
 _FLOAT_AT = {name: k for k, name in enumerate(FLOAT_FIELDS)}
 _INT_AT = {name: k for k, name in enumerate(INT_FIELDS)}
 
@@ -324,8 +298,9 @@ class Recorder:
         rows = STREAM_BLOCK_ROWS if block_rows is None else block_rows
         size = max(1, rows // max(shape[0] * shape[1], 1)) if sink else max(kept.size, 1)
         self.scratch_slot = min(size, max(kept.size, 1))
-        self.floats = reusable_empty((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
-        self.ints = reusable_empty((self.scratch_slot + 1, len(INT_FIELDS), *shape), np.int64)
+        # Owned by this recorder, then by its result (storage.POOL: who gives them back, when).
+        self.floats = POOL.take((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
+        self.ints = POOL.take((self.scratch_slot + 1, len(INT_FIELDS), *shape), np.int64)
         self.held: list[int] = []  # steps in the block, in order
         self.rows: list[dict[str, np.ndarray]] = []  # per-step fields, blocks of (steps, runs)
         self.totals = metrics.Totals(shape, config.metrics.ttc_threshold)
@@ -404,18 +379,25 @@ class Recorder:
             self.sink(*self._block())
 
     def result(self, runs: np.ndarray) -> BatchResult:
+        """The batch's result. With a sink the storage goes back to the pool now (a sink keeps
+        nothing of a block: the next block overwrites it); without, the result's trajectories are
+        views of it, and it goes back when the result's owner calls `BatchResult.release`."""
         if self.sink is not None:
             self._flush()
-            trajectories, kept = {}, np.zeros(0, dtype=np.int64)
+            POOL.give(self.floats, self.ints)
+            trajectories, kept, storage = {}, np.zeros(0, dtype=np.int64), []
         else:
             trajectories, kept = self._block()
+            storage = [self.floats, self.ints]
+        self.floats = self.ints = None  # given back, or owned by the result from here on
         keys = sorted({k for rows in self.rows for k in rows})
         steps = {k: np.concatenate([_row_field(rows, k, len(runs)) for rows in self.rows])
                  for k in keys}
         dt = self.config.dynamics.dt
         return BatchResult(runs=runs, kept_steps=kept, trajectories=trajectories, steps=steps,
                            run_summary=self.totals.run_summary(dt),
-                           vehicle_summary=self.totals.vehicle_summary(dt))
+                           vehicle_summary=self.totals.vehicle_summary(dt),
+                           storage=storage)
 
 
 def _row_field(rows: dict[str, np.ndarray], name: str, b: int) -> np.ndarray:
@@ -438,6 +420,15 @@ class BatchResult:
     steps: dict[str, np.ndarray]
     run_summary: dict[str, np.ndarray]
     vehicle_summary: dict[str, np.ndarray]
+    storage: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
+
+    def release(self) -> None:
+        """Give the recorder storage behind `trajectories` back for the next batch, once every
+        trajectory was copied out (e.g. into tables): the owner of the result calls this, and no
+        one may read these trajectories (nor views of them) afterwards. They are emptied here."""
+        self.trajectories.clear()
+        storage, self.storage[:] = list(self.storage), []
+        POOL.give(*storage)
 
 
 def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
@@ -449,8 +440,6 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
     EGT on the engine's own motion take the compiled step (`fused`), which gives the same bits.
     `sink` (see Recorder) receives the kept trajectory blocks instead of the result.
     """
-    from . import fused
-
     runs = np.asarray(runs, dtype=np.int64)
     state = initial_state(config, seed, runs)
     b, n = state.shape
@@ -472,6 +461,7 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
             if on_step is not None:
                 for _ in range(count):
                     on_step()
+        loop.release()
         return recorder.result(runs)
     style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
     for _ in range(config.n_steps):
