@@ -13,7 +13,6 @@ import pyarrow.parquet as pq
 import pytest
 
 import cegt
-
 from cegt.storage import Pool
 
 engine = import_module("cegt.simulate")  # the module (cegt.simulate is also the function)

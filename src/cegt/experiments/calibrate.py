@@ -39,7 +39,7 @@ import datetime
 import io
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -336,14 +336,12 @@ class Search:
 
 def preset_config(case: str, values: tuple[float, ...], objective: float, budget: int) -> Config:
     """`case` at the calibrated values, renamed CASE-calibrated."""
-    import dataclasses
-
     config = resolve_config(case, overrides=overrides(values))
-    scenario = dataclasses.replace(
+    scenario = replace(
         config.scenario, name=f"{case}-calibrated",
         description=f"{config.scenario.description} at the constants found by cegt calibrate "
                     f"(budget {budget}, objective {objective:.4g})")
-    return dataclasses.replace(config, scenario=scenario)
+    return replace(config, scenario=scenario)
 
 
 def preset_text(case: str, best: dict, settings: Settings, budget: int, date: str) -> str:
@@ -399,9 +397,12 @@ def run_calibration(out: Path, settings: Settings, budget: int, workers: int = 1
                    preset_text(case, summary, settings, budget, summary["date"]))
     history = sorted(search.history.values(), key=lambda r: r["index"])
     write_text(out / "calibration.md", summary_markdown(summary, history, settings))
+    # Here, not at the top: the spawned workers import this module for `evaluate`, and matplotlib
+    # (with viz) adds 1.5-2 s and 28 MB to each of them (2-core VM); only the parent draws.
     from ..viz.calibration import render_calibration
 
-    render_calibration(history, summary, out / "figures")
+    fields = [(d.key, default, d.log) for d, default in zip(SPACE, default_values(), strict=True)]
+    render_calibration(history, summary, out / "figures", fields)
     return summary
 
 

@@ -254,6 +254,8 @@ def to_markdown(table: pd.DataFrame, study: Study) -> str:
 
 def write_outputs(study: Study, data: dict[float, Results], out: Path) -> list[Path]:
     """Tables and figures from the loaded densities (no simulation); returns the figure files."""
+    # Here, not at the top: the spawned workers import this module for run_point, and matplotlib
+    # (with viz) adds 1.5-2 s and 28 MB to each of them (2-core VM); only the parent draws.
     from ..viz.density import render
 
     runs = per_run_table(study, data)

@@ -267,6 +267,8 @@ def to_markdown(sweep: Sweep, table: pd.DataFrame) -> str:
 
 def write_outputs(sweep: Sweep, data: dict[str, Results], out: Path) -> list[Path]:
     """Tables and figures of a finished sweep (deterministic: a rerun writes the same bytes)."""
+    # Here, not at the top: the spawned workers import this module for run_point, and matplotlib
+    # (with viz) adds 1.5-2 s and 28 MB to each of them (2-core VM); only the parent draws.
     from ..viz.sensitivity import render_sweep
 
     table = summary_table(sweep, data)
@@ -277,7 +279,8 @@ def write_outputs(sweep: Sweep, data: dict[str, Results], out: Path) -> list[Pat
     if not rankings.empty:
         write_text(out / "rankings.csv", rankings.to_csv(index=False, float_format="%.6g",
                                                          lineterminator="\n"))
-    return render_sweep(sweep, table, data, out / "figures")
+    return render_sweep(sweep, table, out / "figures", {m: METRIC_LABELS[m] for m in METRICS},
+                        {s: scenario_label(s) for s in sweep.scenarios})
 
 
 # ---------------------------------------------------------------- ranking many sweeps

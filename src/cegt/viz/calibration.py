@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 from matplotlib.ticker import NullFormatter
@@ -42,32 +43,33 @@ def convergence_figure(history: list[dict]):
     return fig
 
 
-def projections_figure(history: list[dict], summary: dict):
-    from ..experiments.calibrate import SPACE, default_values
-
+def projections_figure(history: list[dict], summary: dict,
+                       fields: Sequence[tuple[str, float, bool]]):
+    """The objective against each searched field; `fields`: (key, default value, log axis) of
+    each, in the search's order (the experiment's to say: viz imports none of it)."""
     cols = 5
-    rows = int(np.ceil(len(SPACE) / cols))
+    rows = int(np.ceil(len(fields) / cols))
     fig = style.new_figure(2.3 * cols, 1.9 * rows + 0.4)
     axes = fig.subplots(rows, cols, sharey=True).ravel()
     objective = _floor(np.array([r["objective"] for r in history], float))
     phases = np.array([_phase(r) for r in history])
-    for ax, dim, default in zip(axes, SPACE, default_values(), strict=False):
-        x = np.array([r[dim.key] for r in history], float)
+    for ax, (key, default, log) in zip(axes, fields, strict=False):
+        x = np.array([r[key] for r in history], float)
         for phase in ("lhs", "poll"):
             mask = phases == phase
             ax.scatter(x[mask], objective[mask], s=5, color=PHASE_COLORS[phase], alpha=0.7)
         ax.scatter([default], [_floor(np.array([history[0]["objective"]]))[0]], marker="x",
                    color="black", s=30, zorder=4)
-        ax.scatter([summary["values"][dim.key]], [max(summary["objective"], 1e-3)], marker="*",
+        ax.scatter([summary["values"][key]], [max(summary["objective"], 1e-3)], marker="*",
                    color="#D55E00", s=70, zorder=5)
-        if dim.log:
+        if log:
             ax.set_xscale("log")
             ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_yscale("log")
-        ax.set_title(dim.key, fontsize=8)
+        ax.set_title(key, fontsize=8)
         style.finish_axes(ax)
         ax.tick_params(labelsize=7)
-    for ax in axes[len(SPACE):]:
+    for ax in axes[len(fields):]:
         ax.set_visible(False)
     for ax in axes[::cols]:
         ax.set_ylabel("J (log)", fontsize=8)
@@ -76,12 +78,14 @@ def projections_figure(history: list[dict], summary: dict):
     return fig
 
 
-def render_calibration(history: list[dict], summary: dict, folder: Path) -> list[Path]:
+def render_calibration(history: list[dict], summary: dict, folder: Path,
+                       fields: Sequence[tuple[str, float, bool]]) -> list[Path]:
+    """Both figures as PNG under `folder` (`fields`: see projections_figure)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for name, fig in (("convergence", convergence_figure(history)),
-                      ("projections", projections_figure(history, summary))):
+                      ("projections", projections_figure(history, summary, fields))):
         path = folder / f"{name}.png"
         atomic_write(path, lambda p, fig=fig: fig.savefig(p, format="png", dpi=style.DPI,
                                                          metadata={"Software": None}))

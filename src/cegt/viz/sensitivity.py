@@ -30,12 +30,6 @@ def _short(value: float) -> str:
     return f"{value:.3g}"
 
 
-def _metrics():
-    from ..experiments.sensitivity import METRIC_LABELS, METRICS
-
-    return METRICS, METRIC_LABELS
-
-
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=style.DPI,
@@ -43,9 +37,11 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def sweep_figure(table: pd.DataFrame, key: str, policies, title: str, log: bool = False):
-    """Four panels: each metric against the parameter `key`, one line and band per policy."""
-    metrics, labels = _metrics()
+def sweep_figure(table: pd.DataFrame, key: str, policies, title: str, metrics: dict[str, str],
+                 log: bool = False):
+    """Four panels: each of `metrics` (column: axis label) against the parameter `key`, one line
+    and band per policy."""
+    metrics, labels = tuple(metrics), metrics
     fig = style.new_figure(8.0, 5.6)
     axes = fig.subplots(2, 2, sharex=True).ravel()
     for ax, m in zip(axes, metrics, strict=True):
@@ -72,9 +68,11 @@ def sweep_figure(table: pd.DataFrame, key: str, policies, title: str, log: bool 
     return fig
 
 
-def grid_figure(table: pd.DataFrame, keys: tuple[str, str], policies, title: str):
-    """Heatmaps of every metric (rows) for every policy (columns) over two parameters."""
-    metrics, labels = _metrics()
+def grid_figure(table: pd.DataFrame, keys: tuple[str, str], policies, title: str,
+                metrics: dict[str, str]):
+    """Heatmaps of every one of `metrics` (rows; column: label) for every policy (columns) over
+    two parameters."""
+    metrics, labels = tuple(metrics), metrics
     policies = style.ordered_policies(policies)
     fig = style.new_figure(2.4 * len(policies) + 1.2, 2.1 * len(metrics) + 0.5)
     axes = np.atleast_2d(fig.subplots(len(metrics), len(policies), squeeze=False))
@@ -112,19 +110,23 @@ def grid_figure(table: pd.DataFrame, keys: tuple[str, str], policies, title: str
     return fig
 
 
-def render_sweep(sweep, table: pd.DataFrame, data, folder: Path) -> list[Path]:
-    """Every figure of a sweep as PNG under `folder`; returns the files written."""
-    from ..experiments.sensitivity import scenario_label
+def render_sweep(sweep, table: pd.DataFrame, folder: Path, metrics: dict[str, str],
+                 scenario_labels: dict[str, str]) -> list[Path]:
+    """Every figure of a sweep as PNG under `folder`; returns the files written.
 
+    `sweep` is the experiment's description (params with key and log, scenarios, policies, runs,
+    seed), `metrics` the columns drawn with their labels, `scenario_labels` the label of each
+    scenario in the table: what to draw is the experiment's to say, so viz imports none of it."""
     written = []
     keys = tuple(p.key for p in sweep.params)
     for scenario in sweep.scenarios:
-        label = scenario_label(scenario)
+        label = scenario_labels[scenario]
         part = table[table.scenario == label]
         title = f"{label}: {sweep.runs} runs per point, seed {sweep.seed}, common initial states"
         if len(keys) == 1:
-            fig = sweep_figure(part, keys[0], sweep.policies, title, sweep.params[0].log)
+            fig = sweep_figure(part, keys[0], sweep.policies, title, metrics,
+                               sweep.params[0].log)
         else:
-            fig = grid_figure(part, keys, sweep.policies, title)
+            fig = grid_figure(part, keys, sweep.policies, title, metrics)
         written.append(_save(fig, Path(folder) / f"{label}_{'_'.join(keys)}.png"))
     return written
