@@ -11,11 +11,24 @@ same road and vehicle count through libsumo (when the extra `cegt[sumo]` is inst
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import resource
+import statistics
 import subprocess
 import sys
+import tempfile
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+import numpy as np
+
+from . import kernels, sumo
+from .api import resolve_config, simulate
+from .policies import make_policy
+from .results import write_text
+from .simulate import simulate_batch
 
 POLICIES = ("cegt", "egt", "nash", "stackelberg", "idm")
 
@@ -58,8 +71,6 @@ def _reference_module():
     for parent in here.parents:
         candidate = parent / "tests" / "reference.py"
         if candidate.is_file():
-            import importlib.util
-
             spec = importlib.util.spec_from_file_location("cegt_reference", candidate)
             module = importlib.util.module_from_spec(spec)
             sys.modules[spec.name] = module  # its dataclasses look their module up
@@ -70,16 +81,6 @@ def _reference_module():
 
 def measure(case: Case) -> dict:
     """Run one case in this process; a dict for one JSON line (None values when unavailable)."""
-    import resource
-    import statistics
-    import time
-
-    import numpy as np
-
-    from .api import resolve_config
-    from .policies import make_policy
-    from .simulate import simulate_batch
-
     policy = case.policy if case.policy in POLICIES else "cegt"
     config = resolve_config(case.case, policy, case.runs, 0, case.steps * 0.1, case.overrides())
     runs = np.arange(case.runs)
@@ -95,21 +96,13 @@ def measure(case: Case) -> dict:
             ref.simulate_run(config, "cegt", 0, int(r))
         times.append(time.perf_counter() - start)
     elif case.policy == "sumo-krauss":
-        from . import sumo
-
         if not sumo.available():
             return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None,
                     "note": "SUMO extra not installed: pip install 'cegt[sumo]'"}
-        from .sumo import bridge
-
-        krauss = bridge.krauss_seconds
+        krauss = sumo.bridge.krauss_seconds
         times = [krauss(config, runs) for _ in range(case.repetitions)]
         note = "SUMO Krauss through libsumo, same road and vehicles"
     elif case.recording == "streamed":
-        import tempfile
-
-        from .api import simulate
-
         simulate(config, duration=0.1)  # compile and warm up
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
@@ -127,8 +120,6 @@ def measure(case: Case) -> dict:
     seconds = statistics.median(times)
     vehicle_steps = case.vehicles * case.runs * config.n_steps
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    from . import kernels
-
     return {**asdict(case), "seconds": round(seconds, 9),  # ns: the throughput below is exact to it
             "repetition_seconds": [round(t, 6) for t in times],  # in order: the first pays faults
             "vehicle_steps_per_s": round(vehicle_steps / seconds, 1),
@@ -151,7 +142,5 @@ def run(quick: bool = False, json_path: str | None = None, echo=print) -> list[d
         lines.append(row)
         echo(json.dumps(row))
     if json_path:
-        from .results import write_text
-
         write_text(Path(json_path), "".join(json.dumps(r) + "\n" for r in lines))
     return lines

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
+
 ROW_COUNTS = ("collision_events", "colliding_pairs")  # the integer per-step fields
 
 
@@ -36,8 +38,6 @@ class Totals:
     """
 
     def __init__(self, shape: tuple[int, int], ttc_threshold: float):
-        from . import kernels
-
         b, n = shape
         self.compiled = kernels.enabled()
         self.threshold = ttc_threshold
@@ -60,8 +60,6 @@ class Totals:
         """One step: its speeds, TTC, gaps (NaN without a leader), decision kinds, new collision
         events per vehicle, cumulative rewards, lane changes, and its per-run rows (a block of
         one step, as close_steps takes)."""
-        from . import kernels
-
         if self.compiled:
             kernels.accumulate(v, ttc, gap, kind, events, self.threshold, self.v_sum,
                                self.min_ttc, self.min_gap, self.below, self.any_below,

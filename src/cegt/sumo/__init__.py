@@ -10,32 +10,7 @@ Importing this package never imports SUMO: `available()` says whether the extra 
 
 from __future__ import annotations
 
-import importlib.util
-
-INSTALL_HINT = 'pip install "cegt[sumo]"'
-
-
-class SumoError(RuntimeError):
-    """SUMO, libsumo or netconvert failed; the message says what SUMO reported."""
-
-
-class SumoUnavailable(SumoError):
-    """The optional SUMO extra (eclipse-sumo and libsumo) is not installed."""
-
-
-def available() -> bool:
-    """True when both libsumo and the eclipse-sumo wheel (SUMO_HOME, netconvert) are importable."""
-    try:
-        return all(importlib.util.find_spec(name) is not None for name in ("libsumo", "sumo"))
-    except (ImportError, ValueError):
-        return False
-
-
-def simulate_sumo(*args, **kwargs):
-    """Run policies in SUMO (see `cegt.sumo.bridge.simulate_sumo`)."""
-    from .bridge import simulate_sumo as run
-
-    return run(*args, **kwargs)
-
+from .bridge import simulate_sumo
+from .extra import INSTALL_HINT, SumoError, SumoUnavailable, available
 
 __all__ = ["INSTALL_HINT", "SumoError", "SumoUnavailable", "available", "simulate_sumo"]

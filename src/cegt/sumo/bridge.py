@@ -22,7 +22,10 @@ import dataclasses
 import io
 import json
 import math
+import os
 import shutil
+import sys
+import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -38,7 +41,8 @@ from ..random import Draws
 from ..results import TABLES, Results, concat, tables, version, write_manifest, write_text
 from ..simulate import advance_lane_changes, lateral, simulate_batch
 from ..state import State, initial_state
-from . import INSTALL_HINT, SumoError, SumoUnavailable, outputs
+from . import outputs
+from .extra import INSTALL_HINT, SumoError, SumoUnavailable
 from .network import DRIVERS, Layout, build_network, layout, vehicle_ids, write_routes
 
 SPEED_MODE_OFF = 32  # all speed checks off (safe speed, accel/decel bounds, right of way)
@@ -197,10 +201,6 @@ def _captured_stderr(into: list[str]):
     SUMO prints errors met while loading (before its --error-log is open) straight to stderr; the
     bridge turns them into one message instead of letting them interleave with its own.
     """
-    import os
-    import sys
-    import tempfile
-
     sys.stderr.flush()
     saved = os.dup(2)
     with tempfile.TemporaryFile(mode="w+b") as tmp:
@@ -625,8 +625,6 @@ def krauss_seconds(config: Config, runs: np.ndarray) -> float:
     The reference of `cegt bench`: SUMO's work alone (no engine scoring, no SSM device), on the
     same road and initial states as the engine's.
     """
-    import tempfile
-
     ls, home = load_libsumo()
     timing = Timing()
     with tempfile.TemporaryDirectory() as tmp:

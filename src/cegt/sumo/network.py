@@ -32,7 +32,7 @@ import numpy as np
 
 from ..config import Config
 from ..results import write_text
-from . import SumoError
+from .extra import SumoError
 
 PITCH_MARGIN = 50.0  # m of empty space between the roads of two runs
 REAR_MARGIN = 20.0  # m of road behind the rearmost vehicle's back bumper
