@@ -1,7 +1,8 @@
 """Storage that one batch hands to the next, under explicit ownership (no reference counting).
 
-Fresh memory costs a page fault and the kernel's zeroing per page, about a sixth of a Case 1 batch
-at 1,000 runs (80 MB recorded; docs/performance.md); a study runs batch after batch of one shape.
+Fresh memory costs page faults and the kernel's zeroing of every page: for Case 1 CEGT at 1,000
+runs (87 MB recorded and drawn) 2-6 ms of CPU time, 2-5 % of a batch, measured against no pool on
+the 2-core VM; a study runs batch after batch of one shape.
 The rule: an array is in the pool only while nobody uses it. `take` removes it from the pool and
 the taker owns it; the owner, and only once it knows that nothing refers to the memory any more
 (no view, result or table), hands it back with `give`. So memory in use is never handed out,
