@@ -28,7 +28,7 @@ class Moments:
     digits of variance to rounding (the error of Welford's update grows with |mean| / sd).
     """
 
-    n: int
+    n: int | np.ndarray  # samples so far; or (runs, 1), one count per run (RL episodes)
     mean_p: np.ndarray
     mean_r: np.ndarray
     m2_p: np.ndarray
@@ -53,6 +53,9 @@ class Moments:
 def _add(m: Moments, p: np.ndarray, r: np.ndarray) -> Moments:
     if m.shift_p is None:
         m = replace(m, shift_p=np.array(p, dtype=float), shift_r=np.array(r, dtype=float))
+    elif np.ndim(m.n):  # a count per run (runs, 1): a run restarted (n = 0) shifts anew
+        m = replace(m, shift_p=np.where(m.n == 0, p, m.shift_p),
+                    shift_r=np.where(m.n == 0, r, m.shift_r))
     p, r = p - m.shift_p, r - m.shift_r
     n = m.n + 1
     dp = p - m.mean_p
@@ -113,13 +116,15 @@ def influence(m: Moments, w_c: float, rel_tol: float = 1e-12) -> np.ndarray:
 
     A variance counts as zero when it is below `rel_tol` of the squared mean (rounding noise).
     """
-    if m.n < 3:
+    if np.ndim(m.n) == 0 and m.n < 3:
         return np.zeros_like(m.mean_p)
     floor_p = rel_tol * m.n * np.maximum((m.mean_p + m.shift_p) ** 2, 1e-300)
     floor_r = rel_tol * m.n * np.maximum((m.mean_r + m.shift_r) ** 2, 1e-300)
     ok = (m.m2_p > floor_p) & (m.m2_r > floor_r)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(ok, m.c_pr / np.sqrt(np.where(ok, m.m2_p * m.m2_r, 1.0)), 0.0)
+    if np.ndim(m.n):  # a count per run (runs, 1): runs with fewer than 3 samples have none
+        corr = np.where(m.n < 3, 0.0, corr)
     return w_c * np.clip(corr, -1.0, 1.0)
 
 

@@ -120,19 +120,26 @@ def normal(seed, run, step, vehicle, purpose) -> np.ndarray:
 
 
 class Draws:
-    """The draws of one step for a batch of runs: arrays shaped (runs, vehicles) or (runs,)."""
+    """The draws of one step for a batch of runs: arrays shaped (runs, vehicles) or (runs,).
 
-    def __init__(self, seed: int, runs: np.ndarray, n_vehicles: int, step: int):
+    `step` is the step of every run, or a (runs,) array when each run keeps its own clock (the
+    RL environments, whose episodes restart one run at a time); the draws are then those of each
+    run at its own step, as if it were alone in the batch.
+    """
+
+    def __init__(self, seed: int, runs: np.ndarray, n_vehicles: int, step: int | np.ndarray):
         self.seed = seed
         self.step = step
         self._run = np.asarray(runs, dtype=np.int64)[:, None]
         self._vehicle = np.arange(n_vehicles, dtype=np.int64)[None, :]
+        self._step = step if np.ndim(step) == 0 else np.asarray(step, dtype=np.int64)[:, None]
 
     def _compiled(self) -> bool:
-        """Whether the compiled grids make this step's draws (they take unsigned coordinates)."""
+        """Whether the compiled grids make this step's draws (they take unsigned coordinates
+        and one step for the batch)."""
         from . import kernels
 
-        return kernels.enabled() and self.step >= 0 and self.seed >= 0
+        return np.ndim(self.step) == 0 and kernels.enabled() and self.step >= 0 and self.seed >= 0
 
     def uniform(self, purpose: Purpose, draw: int = 0) -> np.ndarray:
         from . import kernels
@@ -140,7 +147,7 @@ class Draws:
         if self._compiled():
             return kernels.uniform_grid(self.seed, int(purpose), self._run[:, 0], self.step,
                                         self._vehicle.shape[1], draw)
-        return uniform(self.seed, self._run, self.step, self._vehicle, purpose, draw)
+        return uniform(self.seed, self._run, self._step, self._vehicle, purpose, draw)
 
     def normal(self, purpose: Purpose) -> np.ndarray:
         """N(0, 1) by Box-Muller, as `normal`."""

@@ -108,6 +108,8 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
     `advance`, if given, is an external integrator (the SUMO bridge): it moves the vehicles from t
     to t+1 in place of eq. 1 and returns the state with x(t+1) (and, if it drives lane changes
     itself, the lane fields and lane-change count it observed); without it the step is unchanged.
+    `state.step` (and `state.moments.n`) may be (runs,) arrays (resp. (runs, 1)): each run then
+    keeps its own clock, as the RL environments need when one episode restarts (cegt.envs).
     """
     dyn, veh = config.dynamics, config.vehicles
     b, n = state.shape
@@ -155,7 +157,8 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
     influence = causal.influence(moments, config.causal.w_c)
     c_bar = influence.mean(axis=1)
     total = reward.sum(axis=1)
-    mean_before = np.where(state.step > 0, state.total_reward_sum / max(state.step, 1), 0.0)
+    mean_before = np.where(state.step > 0, state.total_reward_sum / np.maximum(state.step, 1),
+                           0.0)
     e_causal = causal.effectiveness(reward, config.causal.cm, c_bar, mean_before)
     colliding = pairs.per_run(b).astype(float)
     first = state.step == 0
@@ -177,8 +180,8 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
         state, step=state.step + 1, x=x, v=v, a=(v - state.v) / dyn.dt, lane=lane,
         target_lane=target, lc_elapsed=elapsed, lane_changes=moved.lane_changes + start,
         reward=reward, cum_reward=state.cum_reward + reward, leader=nb.leader, moments=moments,
-        c_bar=c_bar, c_low=colliding if first else np.minimum(state.c_low, colliding),
-        c_high=colliding if first else np.maximum(state.c_high, colliding), contact_keys=keys,
+        c_bar=c_bar, c_low=np.where(first, colliding, np.minimum(state.c_low, colliding)),
+        c_high=np.where(first, colliding, np.maximum(state.c_high, colliding)), contact_keys=keys,
         total_reward_sum=state.total_reward_sum + total)
     record = StepRecord(decision=decision, terms=terms, nb=nb, y=y, vy=vy, ay=ay,
                         in_collision=in_pairs > 0, events=events, pairs=pairs, influence=influence,
