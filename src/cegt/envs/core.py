@@ -1,0 +1,79 @@
+"""One env step for every row of a World: actions in; observations, rewards, ends out.
+
+Shared by the single-agent env (one row) and the vector env (num_envs rows), so the two compute
+the same thing: env 0 of a vector env seeded s is the single env seeded s, step for step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import observe as ob
+from .options import Options
+from .render import Renderer
+from .world import World
+
+
+@dataclass
+class Outcome:
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray]
+
+
+class Core:
+    """The rows' World plus what the env layer keeps per row: target-speed index, step count."""
+
+    def __init__(self, options: Options, rows: int):
+        self.options, self.rows = options, rows
+        self.world = World(options, rows)
+        self.speed_index = np.zeros(rows, np.int64)
+        self.steps = np.zeros(rows, np.int64)
+        self.observation_space = ob.observation_space(options)
+        self.action_space = ob.action_space(options)
+        self._renderer: Renderer | None = None
+
+    @property
+    def ready(self) -> bool:
+        return self.world.state is not None
+
+    def reset(self, mask: np.ndarray, seed: int | None = None) -> tuple[np.ndarray, dict]:
+        self.world.reset_rows(mask, seed)
+        if seed is not None:
+            mask = np.ones(self.rows, bool)
+        v = self.world.state.v[:, self.options.ego]
+        self.speed_index[mask] = ob.initial_speed_index(self.options, v[mask])
+        self.steps[mask] = 0
+        return ob.observe(self.world, self.speed_index), self.info(np.zeros(self.rows, bool))
+
+    def step(self, actions: np.ndarray) -> Outcome:
+        """`actions` checked (observe.check_actions), one per row."""
+        target, relative, change, index, asked = ob.decode(self.options, actions,
+                                                           self.speed_index)
+        continuous = self.options.action["type"] == "ContinuousAction"
+        off = ob.offroad(self.world, change) if continuous else np.zeros(self.rows, bool)
+        frames = self.world.advance(target, relative, np.where(off, 0, change))
+        self.speed_index = np.asarray(index, np.int64)
+        self.steps += 1
+        reward, terms = ob.reward(self.world, frames, asked, off)
+        terminated = frames.crashed | (off & self.options.reward["offroad_terminal"])
+        truncated = self.steps >= self.options.max_steps
+        info = self.info(frames.crashed)
+        info.update({f"rewards_{k}": v for k, v in terms.items()})
+        return Outcome(ob.observe(self.world, self.speed_index), np.asarray(reward, float),
+                       terminated, truncated, info)
+
+    def info(self, crashed: np.ndarray) -> dict[str, np.ndarray]:
+        s, ego = self.world.state, self.options.ego
+        return {"speed": s.v[:, ego].copy(), "crashed": np.asarray(crashed, bool),
+                "lane": s.lane[:, ego].copy(), "episode": self.world.episode.copy(),
+                "run": self.world.runs.copy()}
+
+    def render(self, row: int) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = Renderer(self.options)
+        return self._renderer.frame(self.world, row)

@@ -1,0 +1,171 @@
+"""The batched world behind every environment: B episodes, one engine run each, stepped together.
+
+Row b of the batch is env b. Its episode k is engine run `options.run_index(b, k)` of one engine
+seed, so an episode is a pure function of (seed, env index, episode), whatever the number of envs.
+The state is the engine's `State` with a clock per row (`step` (B,), `moments.n` (B, 1)), so
+one row can restart (`reset_rows`) while the others drive on, and each row sees the random numbers
+it would see alone (simulate.step). The agent's vehicle is driven by `Agent`, an outside driver
+placed in a `policies.mixed.Mixed` beside the traffic's drivers: the engine's external-driver path,
+one `simulate.step` call per engine step for the whole batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..causal import Moments
+from ..config import mixes
+from ..policies import registry
+from ..policies.base import Decision, DecisionKind, Observation
+from ..policies.mixed import Mixed, assignment, drivers_of
+from ..random import Draws, Purpose, normal
+from ..road import neighbours, period_of
+from ..simulate import lateral, step
+from ..state import State, initial_state
+from .options import Options, run_index
+
+
+class Agent:
+    """The outside driver of the ego vehicle: the speed and lane-change request the env set.
+
+    `decide` fills the ego's column (the Mixed takes only that column from it); `target` is a
+    target speed (m/s) per row, or with `relative` an acceleration a, the target then v + a dt.
+    Its only state is the action of the current env step, which the env sets before stepping.
+    """
+
+    name = "agent"
+
+    def __init__(self, ego: int, rows: int, dt: float):
+        self.ego, self.dt = ego, dt
+        self.target = np.zeros(rows)
+        self.relative = False
+        self.change = np.zeros(rows, bool)
+
+    def decide(self, obs: Observation, draws: Draws) -> Decision:
+        target = np.array(obs.v, dtype=float, copy=True)
+        own = obs.v[:, self.ego] + self.target * self.dt if self.relative else self.target
+        target[:, self.ego] = own
+        change = np.zeros(obs.shape, bool)
+        change[:, self.ego] = self.change
+        return Decision(target_speed=target, kind=DecisionKind.EXTERNAL, lane_change=change)
+
+
+@dataclass
+class Frames:
+    """What the engine steps of one env step produced for the ego, per row."""
+
+    crashed: np.ndarray  # bool: in collision at any of them
+    paper: np.ndarray  # the ego's reward terms (options.reward paper_terms) summed over them
+
+
+class World:
+    """B envs on one engine batch (module docstring)."""
+
+    def __init__(self, options: Options, rows: int):
+        self.options, self.rows = options, rows
+        config = options.config
+        self.config = config
+        self.agent = Agent(options.ego, rows, config.dynamics.dt)
+        names = drivers_of(config, options.traffic) if mixes(config) else (options.traffic,)
+        self.drivers = ("agent",) + names
+        self.policy = Mixed(name="agent", config=config, drivers=self.drivers,
+                            policies=(self.agent,) + tuple(registry.build(nm, config)
+                                                          for nm in names))
+        self.seed = 0
+        self.env_index = np.arange(rows, dtype=np.int64)
+        self.episode = np.zeros(rows, dtype=np.int64)
+        self.runs = run_index(self.env_index, self.episode)
+        self.codes = np.zeros((rows, config.vehicles.n_vehicles), dtype=np.int64)
+        self.style = np.zeros(rows)
+        self.state: State | None = None
+
+    # ------------------------------------------------------------ episodes
+
+    def reset_rows(self, mask: np.ndarray, seed: int | None = None) -> None:
+        """Start the next episode of the rows in `mask` (episode 0 of every row with `seed`)."""
+        mask = np.asarray(mask, bool)
+        if seed is not None:
+            self.seed = int(seed)
+            self.episode[:] = 0
+            mask = np.ones(self.rows, bool)
+        elif self.state is not None:
+            self.episode[mask] += 1
+        self.runs = run_index(self.env_index, self.episode)
+        runs = self.runs[mask]
+        config = self.config
+        fresh = initial_state(config, self.seed, runs)
+        nb = neighbours(fresh.x, fresh.lane, fresh.target_lane, config.vehicles.length,
+                        period_of(config.road))
+        fresh = replace(fresh, leader=nb.leader)
+        if mixes(config):
+            codes = assignment(config, self.options.traffic, self.seed, runs) + 1
+        else:
+            codes = np.ones((len(runs), config.vehicles.n_vehicles), dtype=np.int64)
+        codes[:, self.options.ego] = 0
+        self.codes[mask] = codes
+        self.style[mask] = config.stackelberg.style_error * normal(self.seed, runs, 0, 0,
+                                                                    Purpose.STYLE_ERROR)
+        self.policy = replace(self.policy, masks=tuple(self.codes == j
+                                                       for j in range(len(self.drivers))))
+        self.state = self._scatter(fresh, mask)
+
+    def _scatter(self, fresh: State, mask: np.ndarray) -> State:
+        """The batch state with the rows of `mask` replaced by `fresh` (their step 0)."""
+        b, n = self.rows, self.config.vehicles.n_vehicles
+        old = self.state
+        if old is None:  # the first reset: every row, and a clock per row
+            z = np.zeros((b, n))
+            moments = Moments(np.zeros((b, 1), np.int64), z, z, z, z, z, shift_p=z, shift_r=z)
+            return replace(fresh, step=np.zeros(b, np.int64), moments=moments)
+        out = {}
+        for name in ("x", "v", "a", "lane", "target_lane", "desired_lane", "lc_elapsed",
+                     "lane_changes", "reward", "cum_reward", "leader", "c_bar", "c_low",
+                     "c_high", "total_reward_sum"):
+            value = np.array(getattr(old, name), copy=True)
+            value[mask] = getattr(fresh, name)
+            out[name] = value
+        step_ = np.array(old.step, copy=True)
+        step_[mask] = 0
+        m = old.moments
+        moments = replace(m, n=np.where(mask[:, None], 0, m.n),
+                          **{k: np.where(mask[:, None], 0.0, getattr(m, k))
+                             for k in ("mean_p", "mean_r", "m2_p", "m2_r", "c_pr")})
+        keys = old.contact_keys  # (row * n + lo) * n + hi: drop the restarted rows' contacts
+        keys = keys[~mask[keys // (n * n)]] if keys.size else keys
+        return replace(old, step=step_, moments=moments, contact_keys=keys, **out)
+
+    # ------------------------------------------------------------ stepping
+
+    def advance(self, target: np.ndarray, relative: bool, change: np.ndarray) -> Frames:
+        """One env step: `options.frames` engine steps with the ego's action held.
+
+        `change` (B,) is -1 (toward lane 0, the right), 0 or +1 (left): a lane change toward
+        it starts at the first engine step if the ego is not changing lanes already and the
+        lane exists (docs/rl.md, actions)."""
+        state, ego, n_lanes = self.state, self.options.ego, self.config.road.n_lanes
+        lane, target_lane = state.lane[:, ego], state.target_lane[:, ego]
+        wanted = np.clip(lane + change, 0, n_lanes - 1)
+        starts = (change != 0) & (target_lane == lane) & (wanted != lane)
+        desired = np.array(state.desired_lane, copy=True)
+        desired[:, ego] = np.where(starts, wanted, target_lane)
+        state = replace(state, desired_lane=desired)
+        self.agent.target, self.agent.relative = np.asarray(target, float), relative
+        terms = self.options.reward["paper_terms"]
+        crashed = np.zeros(self.rows, bool)
+        paper = np.zeros(self.rows)
+        for frame in range(self.options.frames):
+            self.agent.change = starts if frame == 0 else np.zeros(self.rows, bool)
+            state, rec = step(self.config, self.policy, state, self.seed, self.runs, self.style)
+            crashed |= rec.in_collision[:, ego]
+            for name in terms:
+                paper += np.broadcast_to(rec.terms[name], state.shape)[:, ego]
+        self.state = state
+        return Frames(crashed=crashed, paper=paper)
+
+    def lateral(self):
+        """(y, vy) of every vehicle in the current state (eq. 28)."""
+        s = self.state
+        y, vy, _ = lateral(self.config, s.lane, s.target_lane, s.lc_elapsed)
+        return y, vy
