@@ -257,3 +257,23 @@ def test_bad_continuous_and_vector_actions():
     vec.reset(seed=0)
     with pytest.raises(EnvError, match=r"actions = .*shape \(3,\)"):
         vec.step(np.array([1, 1]))
+
+
+def test_draws_with_a_clock_per_run():
+    """Draws of runs at their own steps: the compiled rows equal cegt.random's numpy hash, and
+    each run's draws are those it gets at that step in a batch of one step."""
+    from cegt.random import Draws, Purpose, normal, uniform
+
+    runs, steps = np.array([3, 7, 1 << 24]), np.array([0, 5, 12])
+    draws = Draws(9, runs, 4, steps)
+    for purpose in (Purpose.STRATEGY, Purpose.COOPERATION):
+        np.testing.assert_array_equal(draws.uniform(purpose),
+                                      uniform(9, runs[:, None], steps[:, None], np.arange(4),
+                                              purpose))
+    np.testing.assert_array_equal(draws.normal(Purpose.CAUSAL_NOISE),
+                                  normal(9, runs[:, None], steps[:, None], np.arange(4),
+                                         Purpose.CAUSAL_NOISE))
+    for b in range(3):
+        alone = Draws(9, runs[b:b + 1], 4, int(steps[b]))
+        np.testing.assert_array_equal(alone.normal(Purpose.CAUSAL_NOISE)[0],
+                                      draws.normal(Purpose.CAUSAL_NOISE)[b])

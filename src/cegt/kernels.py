@@ -339,6 +339,51 @@ def normal_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
     return out[0] if one else out
 
 
+def _uniform_rows(head, runs, steps, n, draw, out):
+    """cegt.random.uniform on the (runs, vehicles) grid `out`, run b at its own step steps[b]."""
+    for b in range(runs.size):
+        stream = _run_stream(head, runs[b], steps[b])
+        for i in range(n):
+            out[b, i] = _uniform_of(stream, i, draw)
+    return out
+
+
+_uniform_rows_compiled = _jit(_uniform_rows)
+
+
+def _normal_rows(head, runs, steps, n, out):
+    """cegt.random.normal on the (runs, vehicles) grid `out`, run b at its own step steps[b]."""
+    for b in range(runs.size):
+        stream = _run_stream(head, runs[b], steps[b])
+        for i in range(n):
+            z = _mix(stream ^ np.uint64(i))
+            u1, u2 = _draw_of(z, 0), _draw_of(z, 1)
+            out[b, i] = np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)
+    return out
+
+
+_normal_rows_compiled = _jit(_normal_rows)
+
+
+def uniform_rows(seed: int, purpose: int, runs: np.ndarray, steps: np.ndarray, n: int,
+                 draw: int = 0) -> np.ndarray:
+    """Uniforms (runs, n) of run b at step steps[b] (a clock per run: the RL environments)."""
+    out = np.empty((len(runs), n))
+    return _uniform_rows_compiled(stream_head(seed, purpose),
+                                  np.ascontiguousarray(runs, dtype=np.int64),
+                                  np.ascontiguousarray(steps, dtype=np.int64), np.int64(n),
+                                  np.int64(draw), out)
+
+
+def normal_rows(seed: int, purpose: int, runs: np.ndarray, steps: np.ndarray,
+                n: int) -> np.ndarray:
+    """Normals (runs, n) of run b at step steps[b], as `uniform_rows`."""
+    out = np.empty((len(runs), n))
+    return _normal_rows_compiled(stream_head(seed, purpose),
+                                 np.ascontiguousarray(runs, dtype=np.int64),
+                                 np.ascontiguousarray(steps, dtype=np.int64), np.int64(n), out)
+
+
 def _imitation_threshold(u, alpha, beta):
     """causal.imitation_threshold (beta != 0) in place over a grid of strategy draws."""
     flat = u.reshape(-1)

@@ -135,15 +135,17 @@ class Draws:
         self._step = step if np.ndim(step) == 0 else np.asarray(step, dtype=np.int64)[:, None]
 
     def _compiled(self) -> bool:
-        """Whether the compiled grids make this step's draws (they take unsigned coordinates
-        and one step for the batch)."""
+        """Whether the compiled grids make this step's draws (they take unsigned coordinates)."""
         from . import kernels
 
-        return np.ndim(self.step) == 0 and kernels.enabled() and self.step >= 0 and self.seed >= 0
+        return kernels.enabled() and bool(np.all(self.step >= 0)) and self.seed >= 0
 
     def uniform(self, purpose: Purpose, draw: int = 0) -> np.ndarray:
         from . import kernels
 
+        if self._compiled() and np.ndim(self.step):
+            return kernels.uniform_rows(self.seed, int(purpose), self._run[:, 0], self.step,
+                                        self._vehicle.shape[1], draw)
         if self._compiled():
             return kernels.uniform_grid(self.seed, int(purpose), self._run[:, 0], self.step,
                                         self._vehicle.shape[1], draw)
@@ -153,6 +155,9 @@ class Draws:
         """N(0, 1) by Box-Muller, as `normal`."""
         from . import kernels
 
+        if self._compiled() and np.ndim(self.step):
+            return kernels.normal_rows(self.seed, int(purpose), self._run[:, 0], self.step,
+                                       self._vehicle.shape[1])
         if self._compiled():
             return kernels.normal_grid(self.seed, int(purpose), self._run[:, 0], self.step,
                                        self._vehicle.shape[1])
