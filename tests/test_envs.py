@@ -277,3 +277,41 @@ def test_draws_with_a_clock_per_run():
         alone = Draws(9, runs[b:b + 1], 4, int(steps[b]))
         np.testing.assert_array_equal(alone.normal(Purpose.CAUSAL_NOISE)[0],
                                       draws.normal(Purpose.CAUSAL_NOISE)[b])
+
+
+def test_ego_driver_drives_the_ego_instead_of_the_actions():
+    base = {**SMALL, "traffic": "cegt"}
+    agent = gym.make("cegt/Highway-v0", config=base).unwrapped
+    idm = gym.make("cegt/Highway-v0", config={**base, "ego_driver": "idm"}).unwrapped
+    agent.reset(seed=0)
+    idm.reset(seed=0)
+    world = idm.core.world
+    assert world.drivers == ("agent", "cegt", "idm")
+    assert world.codes[0, world.options.ego] == 2
+    speeds = [(agent.step(IDLE)[4]["speed"], idm.step(FASTER)[4]["speed"]) for _ in range(2)]
+    assert speeds[-1][0] != speeds[-1][1]
+    again = gym.make("cegt/Highway-v0", config={**base, "ego_driver": "idm"}).unwrapped
+    again.reset(seed=0)
+    assert [again.step(SLOWER)[4]["speed"] for _ in range(2)] == [s[1] for s in speeds]
+
+
+def test_cem_example_learns_and_plots(tmp_path):
+    import json
+    import sys
+    from pathlib import Path
+
+    from PIL import Image
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from examples import cem_highway
+
+    result = cem_highway.main(["--out", str(tmp_path), "--iterations", "2", "--population", "4",
+                               "--episodes", "1", "--duration", "3"])
+    saved = json.loads((tmp_path / "cem.json").read_text())
+    assert saved == json.loads(json.dumps(result))
+    assert [c["iteration"] for c in saved["curve"]] == [0, 1]
+    assert all(c["best"] >= c["mean"] for c in saved["curve"])
+    assert set(saved["baselines"]) == {"idle", "cegt", "egt", "nash", "stackelberg", "idm"}
+    assert all(np.isfinite(v) for v in saved["baselines"].values())
+    with Image.open(tmp_path / "cem.png") as image:
+        assert image.size[0] > 300

@@ -54,6 +54,8 @@ class Core:
         """`actions` checked (observe.check_actions), one per row."""
         target, relative, change, index, asked = ob.decode(self.options, actions,
                                                            self.speed_index)
+        if self.options.ego_driver is not None:  # a baseline driver drives: no lane request
+            change, asked = np.zeros(self.rows, np.int64), np.zeros(self.rows, bool)
         continuous = self.options.action["type"] == "ContinuousAction"
         off = ob.offroad(self.world, change) if continuous else np.zeros(self.rows, bool)
         frames = self.world.advance(target, relative, np.where(off, 0, change))

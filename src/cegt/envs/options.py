@@ -43,6 +43,7 @@ DEFAULTS: dict[str, Any] = {
     "drivers": {},
     "overrides": [],
     "ego_vehicle": None,
+    "ego_driver": None,
     "lanes_count": None,
     "vehicles_count": None,
     "traffic_density": None,
@@ -86,6 +87,7 @@ class Options:
     config: Config
     traffic: str
     ego: int  # vehicle index (0-based) the agent drives
+    ego_driver: str | None  # a driver that drives the ego instead of the actions (baselines)
     frames: int  # engine steps per env step: simulation_frequency / policy_frequency
     policy_frequency: float
     duration: float
@@ -277,6 +279,14 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
         registry.resolve(traffic, what="config['traffic']")
     except ConfigError as err:
         raise EnvError(str(err)) from None
+    ego_driver = opts["ego_driver"]
+    if ego_driver is not None:
+        if not isinstance(ego_driver, str):
+            _fail("ego_driver", ego_driver, "must be None or a driver name")
+        try:
+            registry.resolve(ego_driver, what="config['ego_driver']")
+        except ConfigError as err:
+            raise EnvError(str(err)) from None
     engine = _engine_config(opts)
     dt, n = engine.dynamics.dt, engine.vehicles.n_vehicles
     policy_f = _number("policy_frequency", opts["policy_frequency"], gt=0)
@@ -311,7 +321,8 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
         render[key] = int(value)
     render["scaling"] = _number("scaling", opts["scaling"], gt=0)
     duration = engine.dynamics.duration
-    return Options(config=engine, traffic=traffic, ego=int(ego) - 1, frames=int(round(frames)),
+    return Options(config=engine, traffic=traffic, ego=int(ego) - 1, ego_driver=ego_driver,
+                   frames=int(round(frames)),
                    policy_frequency=policy_f, duration=duration,
                    max_steps=max(1, math.ceil(duration * policy_f - 1e-9)),
                    observation=_observation(opts["observation"], engine.road.n_lanes,

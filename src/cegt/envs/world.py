@@ -69,6 +69,8 @@ class World:
         self.config = config
         self.agent = Agent(options.ego, rows, config.dynamics.dt)
         names = drivers_of(config, options.traffic) if mixes(config) else (options.traffic,)
+        if options.ego_driver is not None and options.ego_driver not in names:
+            names = names + (options.ego_driver,)
         self.drivers = ("agent",) + names
         self.policy = Mixed(name="agent", config=config, drivers=self.drivers,
                             policies=(self.agent,) + tuple(registry.build(nm, config)
@@ -103,7 +105,9 @@ class World:
             codes = assignment(config, self.options.traffic, self.seed, runs) + 1
         else:
             codes = np.ones((len(runs), config.vehicles.n_vehicles), dtype=np.int64)
-        codes[:, self.options.ego] = 0
+        ego_code = 0 if self.options.ego_driver is None else \
+            self.drivers.index(self.options.ego_driver)
+        codes[:, self.options.ego] = ego_code  # the agent (or ego_driver: actions unused)
         self.codes[mask] = codes
         self.style[mask] = config.stackelberg.style_error * normal(self.seed, runs, 0, 0,
                                                                     Purpose.STYLE_ERROR)
