@@ -118,9 +118,8 @@ def test_autoreset_next_step():
     assert (info["episode"] == 1).all()
     fresh = make_vec(2).unwrapped
     fresh.reset(seed=3)
-    fresh.core.reset(np.ones(2, bool))  # episode 1 of each env
-    np.testing.assert_array_equal(obs, cegt.envs.observe.observe(fresh.core.world,
-                                                                 fresh.core.speed_index))
+    first, _ = fresh.core.reset(np.ones(2, bool))  # episode 1 of each env
+    np.testing.assert_array_equal(obs, first[:, 0])
 
 
 def test_autoreset_same_step():

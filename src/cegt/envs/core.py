@@ -26,12 +26,14 @@ class Outcome:
 
 
 class Core:
-    """The rows' World plus what the env layer keeps per row: target-speed index, step count."""
+    """The rows' World plus what the env layer keeps: target-speed index per (row, agent), step
+    count per row. Arrays of its outcomes are (rows, agents, ...)."""
 
     def __init__(self, options: Options, rows: int):
         self.options, self.rows = options, rows
         self.world = World(options, rows)
-        self.speed_index = np.zeros(rows, np.int64)
+        self.agents = len(options.agents)
+        self.speed_index = np.zeros((rows, self.agents), np.int64)
         self.steps = np.zeros(rows, np.int64)
         self.observation_space = ob.observation_space(options)
         self.action_space = ob.action_space(options)
@@ -45,35 +47,44 @@ class Core:
         self.world.reset_rows(mask, seed)
         if seed is not None:
             mask = np.ones(self.rows, bool)
-        v = self.world.state.v[:, self.options.ego]
+        v = self.world.state.v[:, self.world.egos]
         self.speed_index[mask] = ob.initial_speed_index(self.options, v[mask])
         self.steps[mask] = 0
-        return ob.observe(self.world, self.speed_index), self.info(np.zeros(self.rows, bool))
+        return ob.observe(self.world, self.speed_index), \
+            self.info(np.zeros((self.rows, self.agents), bool))
 
     def step(self, actions: np.ndarray) -> Outcome:
-        """`actions` checked (observe.check_actions), one per row."""
+        """`actions` checked (observe.check_actions), (rows, agents[, components])."""
         target, relative, change, index, asked = ob.decode(self.options, actions,
                                                            self.speed_index)
         if self.options.ego_driver is not None:  # a baseline driver drives: no lane request
-            change, asked = np.zeros(self.rows, np.int64), np.zeros(self.rows, bool)
+            change, asked = np.zeros_like(change), np.zeros_like(asked)
         continuous = self.options.action["type"] == "ContinuousAction"
-        off = ob.offroad(self.world, change) if continuous else np.zeros(self.rows, bool)
+        off = ob.offroad(self.world, change) if continuous else np.zeros(change.shape, bool)
         frames = self.world.advance(target, relative, np.where(off, 0, change))
         self.speed_index = np.asarray(index, np.int64)
         self.steps += 1
         reward, terms = ob.reward(self.world, frames, asked, off)
         terminated = frames.crashed | (off & self.options.reward["offroad_terminal"])
-        truncated = self.steps >= self.options.max_steps
+        truncated = np.broadcast_to((self.steps >= self.options.max_steps)[:, None],
+                                    terminated.shape)
         info = self.info(frames.crashed)
         info.update({f"rewards_{k}": v for k, v in terms.items()})
         return Outcome(ob.observe(self.world, self.speed_index), np.asarray(reward, float),
                        terminated, truncated, info)
 
     def info(self, crashed: np.ndarray) -> dict[str, np.ndarray]:
-        s, ego = self.world.state, self.options.ego
-        return {"speed": s.v[:, ego].copy(), "crashed": np.asarray(crashed, bool),
-                "lane": s.lane[:, ego].copy(), "episode": self.world.episode.copy(),
-                "run": self.world.runs.copy()}
+        s, egos = self.world.state, self.world.egos
+        k = len(egos)
+        return {"speed": s.v[:, egos], "crashed": np.asarray(crashed, bool),
+                "lane": s.lane[:, egos],
+                "episode": np.repeat(self.world.episode[:, None], k, 1),
+                "run": np.repeat(self.world.runs[:, None], k, 1)}
+
+    def first(self, out: Outcome) -> Outcome:
+        """The outcome of agent 0 (the single-agent envs): arrays (rows, ...)."""
+        return Outcome(out.obs[:, 0], out.reward[:, 0], out.terminated[:, 0],
+                       out.truncated[:, 0], {k: v[:, 0] for k, v in out.info.items()})
 
     def render(self, row: int) -> np.ndarray:
         if self._renderer is None:

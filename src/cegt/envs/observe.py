@@ -43,66 +43,74 @@ def ttc_bins(options: Options) -> int:
 
 
 def _dx(world: World, x: np.ndarray) -> np.ndarray:
-    """Longitudinal distance from the ego to every vehicle (m), signed; along the ring on one."""
-    d = x - x[:, world.options.ego, None]
+    """(rows, agents, vehicles): longitudinal distance (m) from each agent to every vehicle,
+    signed; along the ring on one."""
+    d = x[:, None, :] - x[:, world.egos, None]
     if world.config.road.periodic:
         period = world.config.road.length
         d = np.mod(d + 0.5 * period, period) - 0.5 * period
     return d
 
 
+def _others(full: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """full (rows, vehicles) at the vehicles `order` (rows, agents, m) lists."""
+    return np.take_along_axis(np.broadcast_to(full[:, None, :], order.shape[:2] + full.shape[1:]),
+                              order, 2)
+
+
 def kinematics(world: World) -> np.ndarray:
-    """(envs, vehicles_count, features): the ego's row, then the nearest others (|dx| order).
+    """(rows, agents, vehicles_count, features): each agent's row, then the nearest others.
 
     As highway-env's KinematicObservation: others within PERCEPTION_DISTANCE (m, Euclidean) and,
-    unless see_behind, not more than two vehicle lengths behind; relative to the ego unless
-    absolute (the ego's row is always absolute); each feature mapped from its range to [-1, 1]
-    (normalize) and clipped (clip); missing rows are zeros.
+    unless see_behind, not more than two vehicle lengths behind, nearest (|dx|) first; relative
+    to the observer unless absolute (its own row is always absolute); each feature mapped from
+    its range to [-1, 1] (normalize) and clipped (clip); missing rows are zeros.
     """
-    obs, s, ego = world.options.observation, world.state, world.options.ego
+    obs, s, egos = world.options.observation, world.state, world.egos
     b, n = s.shape
+    k = len(egos)
     y, vy = world.lateral()
     dx = _dx(world, s.x)
-    dy = y - y[:, ego, None]
+    dy = y[:, None, :] - y[:, egos, None]
     seen = np.hypot(dx, dy) < PERCEPTION_DISTANCE
     if not obs["see_behind"]:
         seen &= dx > -2.0 * world.config.vehicles.length
-    seen[:, ego] = False
+    seen[:, np.arange(k), egos] = False
     key = np.where(seen, np.abs(dx), np.inf)
     count = obs["vehicles_count"] - 1
-    order = np.argsort(key, axis=1, kind="stable")[:, :count]
-    present = np.take_along_axis(key, order, 1) < np.inf
+    order = np.argsort(key, axis=2, kind="stable")[:, :, :count]
+    present = np.take_along_axis(key, order, 2) < np.inf
     x_road = s.x if not world.config.road.periodic else np.mod(s.x, world.config.road.length)
     values = {"x": x_road, "y": y, "vx": s.v, "vy": vy}
-    rows = np.zeros((b, obs["vehicles_count"], len(obs["features"])))
-    for k, name in enumerate(obs["features"]):
+    rows = np.zeros((b, k, obs["vehicles_count"], len(obs["features"])))
+    for j, name in enumerate(obs["features"]):  # (a loop over features, not vehicles)
         if name == "presence":
-            own, others = np.ones(b), present.astype(float)
+            own, others = np.ones((b, k)), present.astype(float)
         elif name in values:
             full = values[name]
-            own = full[:, ego]
-            others = np.take_along_axis(full, order, 1)
+            own = full[:, egos]
+            others = _others(full, order)
             if not obs["absolute"]:
-                others = (others - own[:, None]) if name != "x" \
-                    else np.take_along_axis(dx, order, 1)
+                others = (others - own[..., None]) if name != "x" \
+                    else np.take_along_axis(dx, order, 2)
         else:  # heading and its cosine and sine, from the velocity (v, vy)
             heading = np.arctan2(vy, s.v)
             fn = {"heading": lambda h: h, "cos_h": np.cos, "sin_h": np.sin}[name]
-            own, others = fn(heading[:, ego]), fn(np.take_along_axis(heading, order, 1))
+            own, others = fn(heading[:, egos]), fn(_others(heading, order))
         if obs["normalize"] and name in obs["features_range"]:
             lo_hi = obs["features_range"][name]
             own, others = lmap(own, lo_hi, (-1.0, 1.0)), lmap(others, lo_hi, (-1.0, 1.0))
             if obs["clip"]:
                 own, others = np.clip(own, -1, 1), np.clip(others, -1, 1)
-        rows[:, 0, k] = own
-        rows[:, 1:1 + order.shape[1], k] = np.where(present, others, 0.0)
+        rows[:, :, 0, j] = own
+        rows[:, :, 1:1 + order.shape[2], j] = np.where(present, others, 0.0)
     return rows.astype(np.float32)
 
 
 def candidate_speeds(world: World, speed_index: np.ndarray) -> np.ndarray:
-    """(envs, 3) ego speeds of the TTC grid's speed axis: target speeds at index -1, 0, +1."""
+    """(rows, agents, 3) speeds of the TTC grid's speed axis: target speeds at index -1, 0, +1."""
     speeds = _target_speeds(world.options)
-    idx = np.clip(speed_index[:, None] + np.array([-1, 0, 1]), 0, len(speeds) - 1)
+    idx = np.clip(speed_index[..., None] + np.array([-1, 0, 1]), 0, len(speeds) - 1)
     return speeds[idx]
 
 
@@ -111,42 +119,44 @@ def _target_speeds(options: Options) -> np.ndarray:
 
 
 def time_to_collision(world: World, speed_index: np.ndarray) -> np.ndarray:
-    """(envs, 3 speeds, 3 lanes, T): highway-env's TimeToCollisionObservation.
+    """(rows, agents, 3 speeds, 3 lanes, T): highway-env's TimeToCollisionObservation.
 
-    For each ego speed (the target speeds one below, at and one above the ego's) and each lane
-    (left of the ego, its own, right of it), cell t is 1 if at constant speeds the ego would reach
-    a vehicle of that lane at t / policy_frequency s (0.5 for a half-length margin ahead or
+    For each ego speed (the target speeds one below, at and one above the agent's) and each lane
+    (left of the agent, its own, right of it), cell t is 1 if at constant speeds the agent would
+    reach a vehicle of that lane at t / policy_frequency s (0.5 for a half-length margin ahead or
     behind); lanes off the road are all 1. T = horizon * policy_frequency.
     """
-    opts, s, ego = world.options, world.state, world.options.ego
+    opts, s, egos = world.options, world.state, world.egos
     b, n = s.shape
+    k = len(egos)
     bins, q = ttc_bins(opts), 1.0 / opts.policy_frequency
     n_lanes, length = world.config.road.n_lanes, world.config.vehicles.length
     y, _ = world.lateral()
     lane = np.clip(np.rint(y / world.config.road.lane_width).astype(np.int64), 0, n_lanes - 1)
-    v_ego = candidate_speeds(world, speed_index)  # (b, 3)
-    dx = _dx(world, s.x)  # (b, n)
+    v_ego = candidate_speeds(world, speed_index)  # (b, k, 3)
+    dx = _dx(world, s.x)  # (b, k, n)
     margin = np.array([0.0, -length, length])  # highway-env: 0 and +-(L/2 + L/2)
     cost = np.array([1.0, 0.5, 0.5])
-    closing = v_ego[:, :, None] - s.v[:, None, :]  # (b, 3, n)
+    closing = v_ego[..., None] - s.v[:, None, None, :]  # (b, k, 3, n)
     safe = np.where(np.abs(closing) < 1e-6, 1e-6, closing)  # utils.not_zero
-    ttc = (dx[:, None, :, None] + margin) / safe[..., None]  # (b, 3, n, 3)
+    ttc = (dx[:, :, None, :, None] + margin) / safe[..., None]  # (b, k, 3, n, 3)
     ok = (ttc >= 0) & (closing[..., None] != 0)
-    ok[:, :, ego] = False
-    grid = np.zeros((b, 3, n_lanes + 2, bins))  # lanes padded by one each side
-    rb, rs, rv, rm = np.nonzero(ok)
+    ok[:, np.arange(k), :, egos] = False
+    grid = np.zeros((b, k, 3, n_lanes + 2, bins))  # lanes padded by one each side
+    rb, ra, rs, rv, rm = np.nonzero(ok)
     for time in (np.floor(ttc[ok] / q), np.ceil(ttc[ok] / q)):
         keep = (time >= 0) & (time < bins)
-        np.maximum.at(grid, (rb[keep], rs[keep], lane[rb[keep], rv[keep]] + 1,
+        np.maximum.at(grid, (rb[keep], ra[keep], rs[keep], lane[rb[keep], rv[keep]] + 1,
                              time[keep].astype(np.int64)), cost[rm[keep]])
-    grid[:, :, 0] = 1.0
-    grid[:, :, -1] = 1.0
-    own = lane[:, ego] + 1  # padded index of the ego's lane; left is lane + 1
-    pick = own[:, None] + np.array([1, 0, -1])
-    return np.take_along_axis(grid, pick[:, None, :, None], 2).astype(np.float32)
+    grid[:, :, :, 0] = 1.0
+    grid[:, :, :, -1] = 1.0
+    own = lane[:, egos] + 1  # padded index of the agent's lane; its left is lane + 1
+    pick = own[..., None] + np.array([1, 0, -1])  # (b, k, 3)
+    return np.take_along_axis(grid, pick[:, :, None, :, None], 3).astype(np.float32)
 
 
 def observe(world: World, speed_index: np.ndarray) -> np.ndarray:
+    """(rows, agents, ...) observations of every agent."""
     if world.options.observation["type"] == "Kinematics":
         return kinematics(world)
     return time_to_collision(world, speed_index)
@@ -199,7 +209,7 @@ def check_actions(options: Options, actions, rows: int, batched: bool) -> np.nda
 
 def decode(options: Options, actions: np.ndarray, speed_index: np.ndarray):
     """(target, relative, lane change -1/0/+1, new speed index, lane-change asked) of checked
-    actions: a meta-action moves the target-speed index (FASTER, SLOWER) or asks for a lane
+    actions, (rows, agents) (continuous: (rows, agents, components)): a meta-action moves the target-speed index (FASTER, SLOWER) or asks for a lane
     change; a continuous action is an acceleration (from [-1, 1] to acceleration_range) and, past
     +-lane_change_threshold, a lane change (positive: right, as highway-env's steering)."""
     act = options.action
@@ -211,13 +221,13 @@ def decode(options: Options, actions: np.ndarray, speed_index: np.ndarray):
         change = (codes == LANE_LEFT).astype(np.int64) - (codes == LANE_RIGHT)
         return speeds[index], False, change, index, change != 0
     k = 0
-    acceleration = np.zeros(len(actions))
+    acceleration = np.zeros(actions.shape[:-1])
     if act["longitudinal"]:
-        acceleration = lmap(actions[:, 0], (-1.0, 1.0), act["acceleration_range"])
+        acceleration = lmap(actions[..., 0], (-1.0, 1.0), act["acceleration_range"])
         k = 1
-    change = np.zeros(len(actions), np.int64)
+    change = np.zeros(actions.shape[:-1], np.int64)
     if act["lateral"]:
-        steer = actions[:, k]
+        steer = actions[..., k]
         th = act["lane_change_threshold"]
         change = (steer < -th).astype(np.int64) - (steer > th)
     return acceleration, True, change, speed_index, change != 0
@@ -226,14 +236,14 @@ def decode(options: Options, actions: np.ndarray, speed_index: np.ndarray):
 def initial_speed_index(options: Options, v: np.ndarray) -> np.ndarray:
     """The target-speed index nearest to speed v (highway-env's MDPVehicle.speed_to_index)."""
     speeds = _target_speeds(options)
-    return np.argmin(np.abs(v[:, None] - speeds[None, :]), axis=1)
+    return np.argmin(np.abs(v[..., None] - speeds), axis=-1)
 
 
 # ---------------------------------------------------------------- rewards
 
 
 def reward(world: World, frames: Frames, lane_change: np.ndarray, offroad: np.ndarray):
-    """(reward, terms) per row: highway-env's weighted terms, or the paper's (reward_type).
+    """(reward, terms) per (row, agent): highway-env's weighted terms, or the paper's (reward_type).
 
     highway: collision_reward * crashed + right_lane_reward * (rightness of the target lane) +
     high_speed_reward * speed mapped from reward_speed_range to [0, 1] (clipped) +
@@ -242,11 +252,12 @@ def reward(world: World, frames: Frames, lane_change: np.ndarray, offroad: np.nd
     paper: the ego's step rewards of the engine (eq. 10-15, the terms paper_terms names) summed
     over the env step's engine steps.
     """
-    r, s, ego = world.options.reward, world.state, world.options.ego
+    r, s, egos = world.options.reward, world.state, world.egos
     n_lanes = world.config.road.n_lanes
     terms = {"collision_reward": frames.crashed.astype(float),
-             "right_lane_reward": (n_lanes - 1 - s.target_lane[:, ego]) / max(n_lanes - 1, 1),
-             "high_speed_reward": np.clip(lmap(s.v[:, ego], r["speed_range"], (0.0, 1.0)), 0, 1),
+             "right_lane_reward": (n_lanes - 1 - s.target_lane[:, egos]) / max(n_lanes - 1, 1),
+             "high_speed_reward": np.clip(lmap(s.v[:, egos], r["speed_range"], (0.0, 1.0)), 0,
+                                          1),
              "lane_change_reward": lane_change.astype(float),
              "on_road_reward": (~offroad).astype(float)}
     if r["type"] == "paper":
@@ -261,6 +272,6 @@ def reward(world: World, frames: Frames, lane_change: np.ndarray, offroad: np.nd
 
 def offroad(world: World, change: np.ndarray) -> np.ndarray:
     """A lane change asked beyond the outermost lane (only a continuous action can ask one)."""
-    lane = world.state.target_lane[:, world.options.ego]
+    lane = world.state.target_lane[:, world.egos]
     wanted = lane + change
     return (change != 0) & ((wanted < 0) | (wanted >= world.config.road.n_lanes))

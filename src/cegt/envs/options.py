@@ -86,7 +86,8 @@ class Options:
 
     config: Config
     traffic: str
-    ego: int  # vehicle index (0-based) the agent drives
+    ego: int  # vehicle index (0-based) the agent drives (the first of `agents`)
+    agents: tuple[int, ...]  # vehicle indices (0-based) the agents drive (multi-agent: several)
     ego_driver: str | None  # a driver that drives the ego instead of the actions (baselines)
     frames: int  # engine steps per env step: simulation_frequency / policy_frequency
     policy_frequency: float
@@ -321,7 +322,8 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
         render[key] = int(value)
     render["scaling"] = _number("scaling", opts["scaling"], gt=0)
     duration = engine.dynamics.duration
-    return Options(config=engine, traffic=traffic, ego=int(ego) - 1, ego_driver=ego_driver,
+    return Options(config=engine, traffic=traffic, ego=int(ego) - 1, agents=(int(ego) - 1,),
+                   ego_driver=ego_driver,
                    frames=int(round(frames)),
                    policy_frequency=policy_f, duration=duration,
                    max_steps=max(1, math.ceil(duration * policy_f - 1e-9)),

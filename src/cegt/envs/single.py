@@ -54,13 +54,13 @@ class CEGTEnv(gym.Env):
             seed = int(self.np_random.integers(0, MAX_SEED))
         obs, info = self.core.reset(np.ones(1, bool),
                                     None if seed is None else engine_seed(seed))
-        return obs[0], _row(info, 0)
+        return obs[0, 0], {k: v[0, 0].item() for k, v in info.items()}
 
     def step(self, action):
         if not self.core.ready:
             raise EnvError("step called before reset: call reset() first")
         actions = ob.check_actions(self.options, action, 1, batched=False)
-        out = self.core.step(actions)  # (1,) or (1, k)
+        out = self.core.first(self.core.step(actions[:, None]))  # (1, 1[, components])
         return (out.obs[0], float(out.reward[0]), bool(out.terminated[0]),
                 bool(out.truncated[0]), _row(out.info, 0))
 

@@ -82,7 +82,7 @@ class CEGTVectorEnv(VectorEnv):
             self._np_random, _ = gym.utils.seeding.np_random(int(seed))
         if seed is None and not self.core.ready:
             seed = int(self.np_random.integers(0, MAX_SEED))
-        obs, info = self.core.reset(mask, None if seed is None else engine_seed(seed))
+        obs, info = self._reset(mask, None if seed is None else engine_seed(seed))
         self._ended[mask] = False
         self._obs = obs if self._obs is None else np.where(_rows(mask, obs), obs, self._obs)
         return self._obs.copy(), _masked(info, mask)
@@ -93,12 +93,12 @@ class CEGTVectorEnv(VectorEnv):
         actions = ob.check_actions(self.options, actions, self.num_envs, batched=True)
         restart = self._ended.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP \
             else np.zeros(self.num_envs, bool)
-        out = self.core.step(actions)
+        out = self.core.first(self.core.step(actions[:, None]))
         obs, reward = out.obs, out.reward
         terminated, truncated = out.terminated, out.truncated
         info = _masked(out.info, ~restart)
         if restart.any():  # their step was spent on the reset: reward 0, not ended
-            reset_obs, reset_info = self.core.reset(restart)
+            reset_obs, reset_info = self._reset(restart)
             obs = np.where(_rows(restart, obs), reset_obs, obs)
             reward = np.where(restart, 0.0, reward)
             terminated, truncated = terminated & ~restart, truncated & ~restart
@@ -107,13 +107,17 @@ class CEGTVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             final = {"final_obs": np.where(_rows(ended, obs), obs, 0), "_final_obs": ended,
                      "final_info": _masked(info, ended), "_final_info": ended}
-            reset_obs, reset_info = self.core.reset(ended)
+            reset_obs, reset_info = self._reset(ended)
             obs = np.where(_rows(ended, obs), reset_obs, obs)
             info = _merge(_merge(info, _masked(reset_info, ended)), {})
             info.update(final)
         self._ended = ended
         self._obs = obs
         return obs.copy(), reward.astype(np.float64), terminated.copy(), truncated.copy(), info
+
+    def _reset(self, mask: np.ndarray, seed: int | None = None):
+        obs, info = self.core.reset(mask, seed)
+        return obs[:, 0], {k: v[:, 0] for k, v in info.items()}
 
     def render(self):
         if self.render_mode is None:

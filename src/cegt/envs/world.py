@@ -28,36 +28,36 @@ from .options import Options, run_index
 
 
 class Agent:
-    """The outside driver of the ego vehicle: the speed and lane-change request the env set.
+    """The outside driver of the agents' vehicles: the speeds and lane changes the env set.
 
-    `decide` fills the ego's column (the Mixed takes only that column from it); `target` is a
-    target speed (m/s) per row, or with `relative` an acceleration a, the target then v + a dt.
-    Its only state is the action of the current env step, which the env sets before stepping.
+    `decide` fills the agents' columns `egos` (the Mixed takes only those from it); `target` is a
+    target speed (m/s) per (row, agent), or with `relative` an acceleration a, the target then
+    v + a dt. Its only state is the action of the current env step, set before stepping.
     """
 
     name = "agent"
 
-    def __init__(self, ego: int, rows: int, dt: float):
-        self.ego, self.dt = ego, dt
-        self.target = np.zeros(rows)
+    def __init__(self, egos: np.ndarray, rows: int, dt: float):
+        self.egos, self.dt = egos, dt
+        self.target = np.zeros((rows, len(egos)))
         self.relative = False
-        self.change = np.zeros(rows, bool)
+        self.change = np.zeros((rows, len(egos)), bool)
 
     def decide(self, obs: Observation, draws: Draws) -> Decision:
         target = np.array(obs.v, dtype=float, copy=True)
-        own = obs.v[:, self.ego] + self.target * self.dt if self.relative else self.target
-        target[:, self.ego] = own
+        own = obs.v[:, self.egos] + self.target * self.dt if self.relative else self.target
+        target[:, self.egos] = own
         change = np.zeros(obs.shape, bool)
-        change[:, self.ego] = self.change
+        change[:, self.egos] = self.change
         return Decision(target_speed=target, kind=DecisionKind.EXTERNAL, lane_change=change)
 
 
 @dataclass
 class Frames:
-    """What the engine steps of one env step produced for the ego, per row."""
+    """What the engine steps of one env step produced for the agents, (rows, agents)."""
 
     crashed: np.ndarray  # bool: in collision at any of them
-    paper: np.ndarray  # the ego's reward terms (options.reward paper_terms) summed over them
+    paper: np.ndarray  # the reward terms (options.reward paper_terms) summed over them
 
 
 class World:
@@ -67,7 +67,9 @@ class World:
         self.options, self.rows = options, rows
         config = options.config
         self.config = config
-        self.agent = Agent(options.ego, rows, config.dynamics.dt)
+        self.egos = np.asarray(options.agents, dtype=np.int64)
+        self.agent = Agent(self.egos, rows, config.dynamics.dt)
+        self.released = np.zeros(len(self.egos), bool)  # agents handed to the traffic
         names = drivers_of(config, options.traffic) if mixes(config) else (options.traffic,)
         if options.ego_driver is not None and options.ego_driver not in names:
             names = names + (options.ego_driver,)
@@ -107,13 +109,24 @@ class World:
             codes = np.ones((len(runs), config.vehicles.n_vehicles), dtype=np.int64)
         ego_code = 0 if self.options.ego_driver is None else \
             self.drivers.index(self.options.ego_driver)
-        codes[:, self.options.ego] = ego_code  # the agent (or ego_driver: actions unused)
+        codes[:, self.egos] = ego_code  # the agent (or ego_driver: actions unused)
+        codes[:, self.egos[self.released]] = 1
         self.codes[mask] = codes
         self.style[mask] = config.stackelberg.style_error * normal(self.seed, runs, 0, 0,
                                                                     Purpose.STYLE_ERROR)
+        self._bind()
+        self.state = self._scatter(fresh, mask)
+
+    def release(self, agents: np.ndarray) -> None:
+        """Hand the vehicles of `agents` (bool per agent) to the traffic's driver from now on
+        (a multi-agent env's agent that has ended; its vehicle stays on the road)."""
+        self.released |= agents
+        self.codes[:, self.egos[agents]] = 1
+        self._bind()
+
+    def _bind(self) -> None:
         self.policy = replace(self.policy, masks=tuple(self.codes == j
                                                        for j in range(len(self.drivers))))
-        self.state = self._scatter(fresh, mask)
 
     def _scatter(self, fresh: State, mask: np.ndarray) -> State:
         """The batch state with the rows of `mask` replaced by `fresh` (their step 0)."""
@@ -143,28 +156,28 @@ class World:
     # ------------------------------------------------------------ stepping
 
     def advance(self, target: np.ndarray, relative: bool, change: np.ndarray) -> Frames:
-        """One env step: `options.frames` engine steps with the ego's action held.
+        """One env step: `options.frames` engine steps with the agents' actions held.
 
-        `change` (B,) is -1 (toward lane 0, the right), 0 or +1 (left): a lane change toward
-        it starts at the first engine step if the ego is not changing lanes already and the
-        lane exists (docs/rl.md, actions)."""
-        state, ego, n_lanes = self.state, self.options.ego, self.config.road.n_lanes
-        lane, target_lane = state.lane[:, ego], state.target_lane[:, ego]
+        `target`, `change` are (rows, agents); `change` is -1 (toward lane 0, the right), 0 or
+        +1 (left): a lane change toward it starts at the first engine step if the vehicle is not
+        changing lanes already and the lane exists (docs/rl.md, actions)."""
+        state, egos, n_lanes = self.state, self.egos, self.config.road.n_lanes
+        lane, target_lane = state.lane[:, egos], state.target_lane[:, egos]
         wanted = np.clip(lane + change, 0, n_lanes - 1)
         starts = (change != 0) & (target_lane == lane) & (wanted != lane)
         desired = np.array(state.desired_lane, copy=True)
-        desired[:, ego] = np.where(starts, wanted, target_lane)
+        desired[:, egos] = np.where(starts, wanted, target_lane)
         state = replace(state, desired_lane=desired)
         self.agent.target, self.agent.relative = np.asarray(target, float), relative
         terms = self.options.reward["paper_terms"]
-        crashed = np.zeros(self.rows, bool)
-        paper = np.zeros(self.rows)
+        crashed = np.zeros(starts.shape, bool)
+        paper = np.zeros(starts.shape)
         for frame in range(self.options.frames):
-            self.agent.change = starts if frame == 0 else np.zeros(self.rows, bool)
+            self.agent.change = starts if frame == 0 else np.zeros(starts.shape, bool)
             state, rec = step(self.config, self.policy, state, self.seed, self.runs, self.style)
-            crashed |= rec.in_collision[:, ego]
+            crashed |= rec.in_collision[:, egos]
             for name in terms:
-                paper += np.broadcast_to(rec.terms[name], state.shape)[:, ego]
+                paper += np.broadcast_to(rec.terms[name], state.shape)[:, egos]
         self.state = state
         return Frames(crashed=crashed, paper=paper)
 
