@@ -264,8 +264,12 @@ def _action(given: Any, config: Config) -> dict[str, Any]:
     return act  # (on a road of one lane a lane change is never available: a no-op)
 
 
-def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFAULTS) -> Options:
-    """The Options of `config` over `defaults` (an id's defaults over DEFAULTS), or EnvError."""
+def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFAULTS,
+            agents: Any = None) -> Options:
+    """The Options of `config` over `defaults` (an id's defaults over DEFAULTS), or EnvError.
+
+    `agents` (the multi-agent env): "all" or a list of AV numbers the agents drive; None: the one
+    ego (config['ego_vehicle'])."""
     given = {} if config is None else config
     if not isinstance(given, Mapping):
         raise EnvError(f"config = {given!r}: must be a dict")
@@ -301,6 +305,7 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
         ego = n // 2 + 1
     if not isinstance(ego, (int, np.integer)) or isinstance(ego, bool) or not 1 <= ego <= n:
         _fail("ego_vehicle", ego, f"must be an AV number in 1..{n} (vehicles_count + 1)")
+    chosen = (int(ego),) if agents is None else _agents(agents, n)
     terms = opts["paper_terms"]
     if isinstance(terms, str) or not isinstance(terms, (list, tuple)) \
             or any(t not in PAPER_TERMS for t in terms):
@@ -322,7 +327,8 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
         render[key] = int(value)
     render["scaling"] = _number("scaling", opts["scaling"], gt=0)
     duration = engine.dynamics.duration
-    return Options(config=engine, traffic=traffic, ego=int(ego) - 1, agents=(int(ego) - 1,),
+    return Options(config=engine, traffic=traffic, ego=chosen[0] - 1,
+                   agents=tuple(a - 1 for a in chosen),
                    ego_driver=ego_driver,
                    frames=int(round(frames)),
                    policy_frequency=policy_f, duration=duration,
@@ -330,6 +336,18 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
                    observation=_observation(opts["observation"], engine.road.n_lanes,
                                             engine.road.lane_width),
                    action=_action(opts["action"], engine), reward=reward, render=render)
+
+
+def _agents(agents: Any, n: int) -> tuple[int, ...]:
+    if isinstance(agents, str) and agents == "all":
+        return tuple(range(1, n + 1))
+    ok = isinstance(agents, (list, tuple, np.ndarray)) and len(agents) > 0 and all(
+        isinstance(a, (int, np.integer)) and not isinstance(a, bool) and 1 <= a <= n
+        for a in agents) and len(set(int(a) for a in agents)) == len(agents)
+    if not ok:
+        raise EnvError(f"agents = {agents!r}: must be 'all' or a non-empty list of distinct AV "
+                       f"numbers in 1..{n}")
+    return tuple(int(a) for a in agents)
 
 
 def run_index(env_index: np.ndarray, episode: np.ndarray) -> np.ndarray:
