@@ -1,0 +1,1 @@
+"""Bridges from cegt to other simulators (highway-env: `cegt.integrations.highway_env`)."""
