@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 gym = pytest.importorskip("gymnasium")
-import cegt.envs  # noqa: E402  (registers the ids)
-from cegt.envs import ENV_IDS, EnvError  # noqa: E402
-from cegt.envs.observe import FASTER, IDLE, LANE_LEFT, SLOWER  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from gymnasium.vector import AutoresetMode  # noqa: E402
 from gymnasium.vector.utils import batch_space  # noqa: E402
+
+from cegt.envs import ENV_IDS, EnvError  # noqa: E402
+from cegt.envs.observe import FASTER, IDLE, LANE_LEFT, SLOWER  # noqa: E402
 
 # A small road and short episodes keep every test to a few seconds.
 SMALL = {"vehicles_count": 8, "duration": 3.0, "simulation_frequency": 5}
@@ -91,7 +91,7 @@ def test_num_envs_independence():
     actions = rng.integers(0, 5, size=(8, 6))
     small = rollout(make_vec(2), actions[:, :2], seed=5)
     large = rollout(make_vec(6), actions, seed=5)
-    for a, b in zip(small, large):
+    for a, b in zip(small, large, strict=True):
         np.testing.assert_array_equal(a, b[:, :2])
     assert large[3].any()  # the episodes (3 steps) ended and restarted within the rollout
 
@@ -101,7 +101,7 @@ def test_seeding():
     a = rollout(make_vec(3), actions, seed=7)
     b = rollout(make_vec(3), actions, seed=7)
     c = rollout(make_vec(3), actions, seed=8)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
     assert not np.array_equal(a[0], c[0])
     assert not np.array_equal(a[0][0, 0], a[0][0, 1])  # envs of one seed differ

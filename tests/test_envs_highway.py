@@ -7,8 +7,9 @@ import pytest
 
 gym = pytest.importorskip("gymnasium")
 pytest.importorskip("highway_env")
-from cegt.integrations import highway_env as bridge  # noqa: E402
 from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
+
+from cegt.integrations import highway_env as bridge  # noqa: E402
 
 KINDS = {"CEGTVehicle": {"imitation", "mutation"}, "EGTVehicle": {"imitation", "mutation"},
          "NashVehicle": {"best_response"}, "StackelbergVehicle": {"leader", "follower"}}

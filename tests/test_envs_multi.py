@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pettingzoo")
+from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
+
 from cegt.envs import EnvError  # noqa: E402
 from cegt.envs.multi import parallel_env  # noqa: E402
 from cegt.envs.observe import FASTER  # noqa: E402
-from pettingzoo.test import parallel_api_test, parallel_seed_test  # noqa: E402
 
 SMALL = {"vehicles_count": 6, "duration": 5.0, "simulation_frequency": 5}
 

@@ -52,7 +52,8 @@ class CEGTParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._rng = np.random.default_rng()
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019  (one space object per agent, as PettingZoo asks)
+    # One space object per agent, as PettingZoo asks (the env lives as long as its spaces).
+    @functools.lru_cache(maxsize=None)  # noqa: B019
     def observation_space(self, agent: str):
         self._known(agent)
         return self.core.observation_space
@@ -92,7 +93,8 @@ class CEGTParallelEnv(ParallelEnv):
         k = len(self.possible_agents)
         discrete = self.options.action["type"] == "DiscreteMetaAction"
         idle = ob.meta_actions(self.options).index("IDLE") if discrete else None
-        batch = np.full((1, k), idle) if discrete else np.zeros((1, k, self.core.action_space.shape[0]))
+        batch = np.full((1, k), idle) if discrete else \
+            np.zeros((1, k, self.core.action_space.shape[0]))
         for name in self.agents:
             batch[0, self._index[name]] = ob.check_actions(self.options, actions[name], 1,
                                                            batched=False)[0]

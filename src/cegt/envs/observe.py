@@ -209,9 +209,10 @@ def check_actions(options: Options, actions, rows: int, batched: bool) -> np.nda
 
 def decode(options: Options, actions: np.ndarray, speed_index: np.ndarray):
     """(target, relative, lane change -1/0/+1, new speed index, lane-change asked) of checked
-    actions, (rows, agents) (continuous: (rows, agents, components)): a meta-action moves the target-speed index (FASTER, SLOWER) or asks for a lane
-    change; a continuous action is an acceleration (from [-1, 1] to acceleration_range) and, past
-    +-lane_change_threshold, a lane change (positive: right, as highway-env's steering)."""
+    actions, (rows, agents) (continuous: (rows, agents, components)): a meta-action moves the
+    target-speed index (FASTER, SLOWER) or asks for a lane change; a continuous action is an
+    acceleration (from [-1, 1] to acceleration_range) and, past +-lane_change_threshold, a lane
+    change (positive: right, as highway-env's steering)."""
     act = options.action
     if act["type"] == "DiscreteMetaAction":
         names = meta_actions(options)

@@ -277,21 +277,8 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
     if unknown:
         raise EnvError(f"config[{unknown[0]!r}]: unknown key; allowed: {', '.join(DEFAULTS)}")
     opts = {**DEFAULTS, **defaults, **given}
-    traffic = opts["traffic"]
-    if not isinstance(traffic, str):
-        _fail("traffic", traffic, "must be a driver name")
-    try:
-        registry.resolve(traffic, what="config['traffic']")
-    except ConfigError as err:
-        raise EnvError(str(err)) from None
-    ego_driver = opts["ego_driver"]
-    if ego_driver is not None:
-        if not isinstance(ego_driver, str):
-            _fail("ego_driver", ego_driver, "must be None or a driver name")
-        try:
-            registry.resolve(ego_driver, what="config['ego_driver']")
-        except ConfigError as err:
-            raise EnvError(str(err)) from None
+    traffic = _driver("traffic", opts["traffic"])
+    ego_driver = None if opts["ego_driver"] is None else _driver("ego_driver", opts["ego_driver"])
     engine = _engine_config(opts)
     dt, n = engine.dynamics.dt, engine.vehicles.n_vehicles
     policy_f = _number("policy_frequency", opts["policy_frequency"], gt=0)
@@ -336,6 +323,17 @@ def resolve(config: Mapping[str, Any] | None, defaults: Mapping[str, Any] = DEFA
                    observation=_observation(opts["observation"], engine.road.n_lanes,
                                             engine.road.lane_width),
                    action=_action(opts["action"], engine), reward=reward, render=render)
+
+
+def _driver(key: str, name: Any) -> str:
+    """A driver name that loads (policies.registry.resolve), or EnvError naming the key."""
+    if not isinstance(name, str):
+        _fail(key, name, "must be a driver name")
+    try:
+        registry.resolve(name, what=f"config[{key!r}]")
+    except ConfigError as err:
+        raise EnvError(str(err)) from None
+    return name
 
 
 def _agents(agents: Any, n: int) -> tuple[int, ...]:

@@ -65,13 +65,19 @@ class CEGTEnv(gym.Env):
                 bool(out.truncated[0]), _row(out.info, 0))
 
     def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() without render_mode: make the env with "
-                            "render_mode='rgb_array'")
-            return None
-        if not self.core.ready:
-            raise EnvError("render called before reset: call reset() first")
-        return self.core.render(0)
+        frames = render_rows(self.render_mode, self.core, 1)
+        return None if frames is None else frames[0]
+
+
+def render_rows(render_mode: str | None, core: Core, rows: int) -> tuple | None:
+    """The frames of rows 0..rows-1 (None, with a warning, without a render mode)."""
+    if render_mode is None:
+        gym.logger.warn("render() without render_mode: make the env with "
+                        "render_mode='rgb_array'")
+        return None
+    if not core.ready:
+        raise EnvError("render called before reset: call reset() first")
+    return tuple(core.render(i) for i in range(rows))
 
 
 def _row(info: dict[str, np.ndarray], row: int) -> dict[str, Any]:

@@ -21,7 +21,7 @@ from gymnasium.vector.utils import batch_space
 from . import observe as ob
 from .core import Core
 from .options import DEFAULTS, RUN_BITS, EnvError, resolve
-from .single import MAX_SEED, RENDER_MODES, check_render_mode, engine_seed
+from .single import MAX_SEED, RENDER_MODES, check_render_mode, engine_seed, render_rows
 
 
 class CEGTVectorEnv(VectorEnv):
@@ -120,13 +120,7 @@ class CEGTVectorEnv(VectorEnv):
         return obs[:, 0], {k: v[:, 0] for k, v in info.items()}
 
     def render(self):
-        if self.render_mode is None:
-            gym.logger.warn("render() without render_mode: make the env with "
-                            "render_mode='rgb_array'")
-            return None
-        if not self.core.ready:
-            raise EnvError("render called before reset: call reset() first")
-        return tuple(self.core.render(i) for i in range(self.num_envs))
+        return render_rows(self.render_mode, self.core, self.num_envs)
 
 
 def autoreset(mode: str | AutoresetMode) -> AutoresetMode:
@@ -134,8 +128,8 @@ def autoreset(mode: str | AutoresetMode) -> AutoresetMode:
     if isinstance(mode, AutoresetMode):
         return mode
     for m in AutoresetMode:
-        if isinstance(mode, str) and mode.replace("_", "").lower() in (m.value.lower(),
-                                                                         m.name.replace("_", "").lower()):
+        names = (m.value.lower(), m.name.replace("_", "").lower())
+        if isinstance(mode, str) and mode.replace("_", "").lower() in names:
             return m
     raise EnvError(f"autoreset_mode = {mode!r}: allowed: "
                    f"{', '.join(m.value for m in AutoresetMode)} (or their names, NEXT_STEP ...)")
