@@ -314,3 +314,30 @@ def test_cem_example_learns_and_plots(tmp_path):
     assert all(np.isfinite(v) for v in saved["baselines"].values())
     with Image.open(tmp_path / "cem.png") as image:
         assert image.size[0] > 300
+
+
+def test_continuous_lane_change_and_leaving_the_road():
+    config = {**SMALL, "action": {"type": "ContinuousAction"}, "offroad_terminal": True,
+              "lanes_count": 2}
+    env = gym.make("cegt/Highway-v0", config=config).unwrapped
+    env.reset(seed=0)
+    world = env.core.world
+    ego = world.options.ego
+    lane = int(world.state.lane[0, ego])
+    # Positive steering past the threshold is a change to the right (toward lane 0).
+    steer = 0.9 if lane == 1 else -0.9
+    _, reward, terminated, _, _ = env.step(np.array([0.0, steer], np.float32))
+    assert not terminated and int(world.state.target_lane[0, ego]) == 1 - lane
+    env.reset(seed=0)
+    off = -0.9 if lane == 1 else 0.9  # beyond the outermost lane on the other side
+    _, reward, terminated, _, info = env.step(np.array([0.0, off], np.float32))
+    assert terminated and reward == 0.0 and info["rewards_on_road_reward"] == 0.0
+    assert int(world.state.target_lane[0, ego]) == lane
+
+
+def test_vector_render_gives_a_frame_per_env():
+    env = make_vec(2, render_mode="rgb_array")
+    env.reset(seed=0)
+    frames = env.render()
+    assert len(frames) == 2 and all(f.shape == (150, 600, 3) for f in frames)
+    assert not np.array_equal(frames[0], frames[1])
