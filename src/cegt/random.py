@@ -132,18 +132,20 @@ class Draws:
         self.step = step
         self._run = np.asarray(runs, dtype=np.int64)[:, None]
         self._vehicle = np.arange(n_vehicles, dtype=np.int64)[None, :]
-        self._step = step if np.ndim(step) == 0 else np.asarray(step, dtype=np.int64)[:, None]
+        self._per_run = np.ndim(step) > 0
+        self._step = np.asarray(step, dtype=np.int64)[:, None] if self._per_run else step
+        self._unsigned = bool(np.all(np.asarray(step) >= 0)) if self._per_run else step >= 0
 
     def _compiled(self) -> bool:
         """Whether the compiled grids make this step's draws (they take unsigned coordinates)."""
         from . import kernels
 
-        return kernels.enabled() and bool(np.all(self.step >= 0)) and self.seed >= 0
+        return kernels.enabled() and self._unsigned and self.seed >= 0
 
     def uniform(self, purpose: Purpose, draw: int = 0) -> np.ndarray:
         from . import kernels
 
-        if self._compiled() and np.ndim(self.step):
+        if self._compiled() and self._per_run:
             return kernels.uniform_rows(self.seed, int(purpose), self._run[:, 0], self.step,
                                         self._vehicle.shape[1], draw)
         if self._compiled():
@@ -155,7 +157,7 @@ class Draws:
         """N(0, 1) by Box-Muller, as `normal`."""
         from . import kernels
 
-        if self._compiled() and np.ndim(self.step):
+        if self._compiled() and self._per_run:
             return kernels.normal_rows(self.seed, int(purpose), self._run[:, 0], self.step,
                                        self._vehicle.shape[1])
         if self._compiled():
