@@ -235,27 +235,86 @@ def normal_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int,
     return out[0] if one else out
 
 
-class Draws:
-    """The draws of one step for a batch of runs: arrays shaped (runs, vehicles) or (runs,)."""
+def _uniform_rows(head, runs, steps, n, draw, out):
+    """`uniform` on the (runs, vehicles) grid `out`, run b at its own step steps[b]."""
+    for b in range(runs.size):
+        stream = _run_stream(head, runs[b], steps[b])
+        for i in range(n):
+            out[b, i] = _uniform_of(stream, i, draw)
+    return out
 
-    def __init__(self, seed: int, runs: np.ndarray, n_vehicles: int, step: int):
+
+_uniform_rows_compiled = jit(_uniform_rows)
+
+
+def _normal_rows(head, runs, steps, n, out):
+    """`normal` on the (runs, vehicles) grid `out`, run b at its own step steps[b]."""
+    for b in range(runs.size):
+        stream = _run_stream(head, runs[b], steps[b])
+        for i in range(n):
+            z = _mix_compiled(stream ^ np.uint64(i))
+            u1, u2 = _draw_of(z, 0), _draw_of(z, 1)
+            out[b, i] = np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)
+    return out
+
+
+_normal_rows_compiled = jit(_normal_rows)
+
+
+def uniform_rows(seed: int, purpose: int, runs: np.ndarray, steps: np.ndarray, n: int,
+                 draw: int = 0) -> np.ndarray:
+    """Uniforms (runs, n) of run b at step steps[b] (a clock per run: the RL environments)."""
+    out = np.empty((len(runs), n))
+    return _uniform_rows_compiled(stream_head(seed, purpose),
+                                  np.ascontiguousarray(runs, dtype=np.int64),
+                                  np.ascontiguousarray(steps, dtype=np.int64), np.int64(n),
+                                  np.int64(draw), out)
+
+
+def normal_rows(seed: int, purpose: int, runs: np.ndarray, steps: np.ndarray,
+                n: int) -> np.ndarray:
+    """Normals (runs, n) of run b at step steps[b], as `uniform_rows`."""
+    out = np.empty((len(runs), n))
+    return _normal_rows_compiled(stream_head(seed, purpose),
+                                 np.ascontiguousarray(runs, dtype=np.int64),
+                                 np.ascontiguousarray(steps, dtype=np.int64), np.int64(n), out)
+
+
+class Draws:
+    """The draws of one step for a batch of runs: arrays shaped (runs, vehicles) or (runs,).
+
+    `step` is the step of every run, or a (runs,) array when each run keeps its own clock (the
+    RL environments, whose episodes restart one run at a time); the draws are then those of each
+    run at its own step, as if it were alone in the batch.
+    """
+
+    def __init__(self, seed: int, runs: np.ndarray, n_vehicles: int, step: int | np.ndarray):
         self.seed = seed
         self.step = step
         self._run = np.asarray(runs, dtype=np.int64)[:, None]
         self._vehicle = np.arange(n_vehicles, dtype=np.int64)[None, :]
+        self._per_run = np.ndim(step) > 0
+        self._step = np.asarray(step, dtype=np.int64)[:, None] if self._per_run else step
+        self._unsigned = bool(np.all(np.asarray(step) >= 0)) if self._per_run else step >= 0
 
     def _compiled(self) -> bool:
         """Whether the compiled grids make this step's draws (they take unsigned coordinates)."""
-        return enabled() and self.step >= 0 and self.seed >= 0
+        return enabled() and self._unsigned and self.seed >= 0
 
     def uniform(self, purpose: Purpose, draw: int = 0) -> np.ndarray:
+        if self._compiled() and self._per_run:
+            return uniform_rows(self.seed, int(purpose), self._run[:, 0], self.step,
+                                self._vehicle.shape[1], draw)
         if self._compiled():
             return uniform_grid(self.seed, int(purpose), self._run[:, 0], self.step,
                                 self._vehicle.shape[1], draw)
-        return uniform(self.seed, self._run, self.step, self._vehicle, purpose, draw)
+        return uniform(self.seed, self._run, self._step, self._vehicle, purpose, draw)
 
     def normal(self, purpose: Purpose) -> np.ndarray:
         """N(0, 1) by Box-Muller, as `normal`."""
+        if self._compiled() and self._per_run:
+            return normal_rows(self.seed, int(purpose), self._run[:, 0], self.step,
+                               self._vehicle.shape[1])
         if self._compiled():
             return normal_grid(self.seed, int(purpose), self._run[:, 0], self.step,
                                self._vehicle.shape[1])
