@@ -153,3 +153,100 @@ def test_viz_has_no_import_side_effects_and_core_never_imports_it():
         "assert not changed, f'viz changed rcParams {changed}'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# ---------------------------------------------------------------- the data a figure plots
+# Each expectation is computed here from the results tables with pandas, independently of the
+# figure code, and compared with what the figure's artists hold before saving.
+
+CURVE_RUNS = 10
+
+
+def _first_runs(results, policy):
+    tr = results.trajectories
+    return tr[(tr.policy.astype(str) == policy) & (tr.run < CURVE_RUNS)]
+
+
+def _lines(ax) -> dict[str, np.ndarray]:
+    """Each labelled line of `ax` by label: its y data."""
+    return {line.get_label(): np.asarray(line.get_ydata(), dtype=float)
+            for line in ax.get_lines() if not line.get_label().startswith("_")}
+
+
+def _label_of(lines: dict, policy: str) -> np.ndarray:
+    name = style.policy_label(policy)
+    found = [y for label, y in lines.items() if label == name or label.startswith(name + " (")]
+    assert len(found) == 1, (policy, list(lines))
+    return found[0]
+
+
+def test_speed_panels_plot_each_avs_mean_speed_over_the_first_runs(data):
+    """Fig. 14: in the panel of AV k, the line of a policy is AV k's speed averaged over runs."""
+    results = data["case1"]
+    fig = FIGURES["fig14_case1_speed"].render(data, curve_runs=CURVE_RUNS)
+    panels = {ax.get_title(): ax for ax in fig.axes if ax.get_visible()}
+    assert set(panels) == {f"AV {k}" for k in (1, 2, 3, 4)}
+    for title, ax in panels.items():
+        lines = _lines(ax)
+        vehicle = int(title.split()[1])
+        for policy in REGISTRY:
+            rows = _first_runs(results, policy)
+            expected = rows[rows.vehicle == vehicle].groupby("step").v.mean().to_numpy()
+            np.testing.assert_allclose(_label_of(lines, policy), expected, rtol=1e-12)
+
+
+def test_reward_curves_plot_the_summed_cumulative_reward_and_label_its_final_mean(data):
+    """Fig. 13: per policy, the sum over AVs of the cumulative reward, averaged over runs; the
+    legend quotes the final value."""
+    results = data["case1"]
+    fig = FIGURES["fig13_case1_reward"].render(data, curve_runs=CURVE_RUNS)
+    lines = _lines(fig.axes[0])
+    for policy in REGISTRY:
+        per_run = _first_runs(results, policy).groupby(["run", "step"]).cum_reward.sum()
+        expected = per_run.unstack("step").mean(axis=0).to_numpy()
+        np.testing.assert_allclose(_label_of(lines, policy), expected, rtol=1e-12)
+        label = next(k for k in lines if k.startswith(style.policy_label(policy) + " ("))
+        assert f"mean {expected[-1]:,.0f} at t = " in label
+
+
+def test_ttc_curves_average_the_clipped_signed_ttc_over_avs_then_runs(data):
+    """Fig. 10: mean over AVs with a leader of the signed TTC clipped to +-100 s, then over runs."""
+    results = data["case1"]
+    fig = FIGURES["fig10_case1_ttc_all"].render(data, curve_runs=CURVE_RUNS)
+    lines = _lines(fig.axes[0])
+    for policy in REGISTRY:
+        rows = _first_runs(results, policy).assign(
+            clipped=lambda f: f.ttc_signed.clip(-100.0, 100.0))
+        per_run = rows.groupby(["run", "step"]).clipped.mean().unstack("step")
+        expected = per_run.mean(axis=0, skipna=True).to_numpy()
+        np.testing.assert_allclose(_label_of(lines, policy), expected, rtol=1e-12,
+                                   equal_nan=True)
+
+
+def test_collision_figure_plots_every_runs_count_and_the_mean(data):
+    """Fig. 17: one dot per run at its collision count, and the mean written above each policy."""
+    results = data["case2_p100"]
+    fig = FIGURES["fig17_case2_collisions"].render(data, curve_runs=CURVE_RUNS)
+    ax = fig.axes[0]
+    names = [t.get_text() for t in ax.get_xticklabels()]
+    runs = results.runs.assign(policy=results.runs.policy.astype(str))
+    dots = [c for c in ax.collections if len(c.get_offsets()) == RUNS]
+    means = [t.get_text() for t in ax.texts]
+    for pos, policy in enumerate(style.ordered_policies(REGISTRY)):
+        assert names[pos] == style.policy_label(policy)
+        counts = runs[runs.policy == policy].collisions.to_numpy(float)
+        mine = [c for c in dots if np.all(np.abs(c.get_offsets()[:, 0] - pos) < 0.2)]
+        assert len(mine) == 1, policy
+        assert sorted(mine[0].get_offsets()[:, 1]) == sorted(counts)
+        assert means[pos] == f"mean {counts.mean():.2f}"
+
+
+def test_causal_figure_plots_one_cegt_run_per_av(data):
+    """Fig. 7: each AV's causal influence C_i(t) of CEGT's run 0, step by step."""
+    results = data["case1"]
+    fig = FIGURES["fig07_case1_causal"].render(data, curve_runs=CURVE_RUNS)
+    lines = _lines(fig.axes[0])
+    run0 = _first_runs(results, "cegt").query("run == 0")
+    for vehicle, rows in run0.groupby("vehicle"):
+        np.testing.assert_array_equal(lines[f"AV {vehicle}"],
+                                      rows.sort_values("step").causal_influence.to_numpy())
