@@ -9,6 +9,7 @@ finished experiment and never leaves one that looks finished but is not.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -83,6 +84,36 @@ def paper_experiments(runs_collisions: int = 100, runs_curves: int = 10,
     return experiments
 
 
+class Folders(Mapping):
+    """Each experiment's Results by name, read from its folder the first time it is asked for.
+
+    A rerun whose outputs are all up to date reads no table at all: the figures and tables that
+    are rebuilt ask only for the experiments they draw on. The folders were checked (complete,
+    verified) when the mapping was made; reading one verifies it again (`load_results`).
+    """
+
+    def __init__(self, folders: dict[str, Path]):
+        self._folders = dict(folders)
+        self._loaded: dict[str, Results] = {}
+
+    def __getitem__(self, name: str) -> Results:
+        if name not in self._loaded:
+            self._loaded[name] = load_results(self._folders[name])
+        return self._loaded[name]
+
+    def __contains__(self, name) -> bool:  # without reading the folder
+        return name in self._folders
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._folders)
+
+    def __len__(self) -> int:
+        return len(self._folders)
+
+    def folder(self, name: str) -> Path:
+        return self._folders[name]
+
+
 # ---------------------------------------------------------------- one experiment
 
 
@@ -147,9 +178,10 @@ def run_all(experiments: list[Experiment], seed: int, data_dir: Path, workers: i
             on_start: Callable[[Experiment], None] | None = None,
             on_done: Callable[[Experiment, bool], None] | None = None,
             scheduler: str | None = None,
-            on_progress: Callable[[Experiment, int], None] | None = None) -> dict[str, Results]:
-    """Run what is not complete yet (in `workers` processes or on a Dask scheduler), then load
-    every experiment. Each experiment is saved by the worker as soon as it finishes."""
+            on_progress: Callable[[Experiment, int], None] | None = None) -> Folders:
+    """Run what is not complete yet (in `workers` processes or on a Dask scheduler); returns every
+    experiment's Results, each read when first used. Each experiment is saved by the worker as
+    soon as it finishes."""
     for e in experiments:
         inside(data_dir, e.name)  # an experiment's folder never lands outside data_dir
     data_dir.mkdir(parents=True, exist_ok=True)
@@ -164,4 +196,4 @@ def run_all(experiments: list[Experiment], seed: int, data_dir: Path, workers: i
              for e in todo]
     map_tasks(run_experiment, tasks, workers, scheduler,
               on_done=None if on_done is None else lambda i, _: on_done(todo[i], False))
-    return {e.name: load_results(data_dir / e.name) for e in experiments}
+    return Folders({e.name: data_dir / e.name for e in experiments})

@@ -30,7 +30,7 @@ from ..config import Config
 from ..results import Results, ResultsError, inside, load_results
 from ..sumo.network import DRIVERS
 from .executor import ExecutorError, map_tasks
-from .paper import ALL_POLICIES, Experiment, pending
+from .paper import ALL_POLICIES, Experiment, Folders, pending
 
 POLICIES = ALL_POLICIES + DRIVERS
 MIRRORS = {"case1": "Case 1", "case2_p100": "Case 2"}  # engine experiment -> case label
@@ -122,9 +122,9 @@ def run_sumo_experiment(exp: SumoExperiment, seed: int, folder: Path,
 def run_all(experiments: list[SumoExperiment], seed: int, data_dir: Path, workers: int = 1,
             on_done: Callable[[SumoExperiment, bool], None] | None = None,
             on_progress: Callable[[SumoExperiment, int], None] | None = None
-            ) -> dict[str, Results]:
+            ) -> Folders:
     """Run the cases not complete yet (local processes only: a Dask cluster's workers may lack
-    SUMO), then load every case."""
+    SUMO); returns every case's Results, each read when first used."""
     for e in experiments:
         inside(data_dir, e.name)
         # A job killed after a case's manifest but before its clean-up leaves the working folder.
@@ -137,7 +137,7 @@ def run_all(experiments: list[SumoExperiment], seed: int, data_dir: Path, worker
              for e in todo]
     map_tasks(run_sumo_experiment, tasks, workers,
               on_done=None if on_done is None else lambda i, _: on_done(todo[i], False))
-    return {e.name: load_results(data_dir / e.name) for e in experiments}
+    return Folders({e.name: data_dir / e.name for e in experiments})
 
 
 def load_all(experiments: list[SumoExperiment], data_dir: Path) -> dict[str, Results] | None:

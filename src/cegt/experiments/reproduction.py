@@ -20,7 +20,6 @@ from typing import Callable
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from ..results import Results
 
@@ -185,6 +184,10 @@ def bootstrap_ci(samples: np.ndarray, seed: int, n: int = BOOTSTRAP) -> tuple[fl
 
 
 def wilcoxon_p(diff: np.ndarray, direction: str) -> float:
+    # Imported here: scipy.stats takes about a second to import, and a rerun of `cegt paper`
+    # whose table is up to date never judges a claim.
+    from scipy import stats
+
     if diff.size == 0 or np.all(diff == 0):
         return 1.0
     return float(stats.wilcoxon(diff, alternative=direction, zero_method="wilcox").pvalue)
