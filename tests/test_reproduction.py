@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 import cegt
 from cegt.experiments import reproduction as rp
@@ -92,3 +93,19 @@ def test_report_is_self_contained_and_renders_in_chromium(tmp_path):
     assert all(complete and w > 0 and h > 0 for _, complete, w, h in seen["images"])
     assert seen["errors"] == []
     assert seen["outside_requests"] == []
+
+
+def test_headline_reads_the_papers_numbers_and_ours_from_the_table():
+    table = rp.reproduction_table(_data(), curve_runs=5)
+    rows = rp.headline(table)
+    cegt = rows[(rows.case == "Case 1") & (rows.policy == "cegt")].set_index("quantity")
+    claim = table[table.claim == "Case 1: mean collisions of CEGT"].iloc[0]
+    assert cegt.loc["collisions", "paper"] == "1.5" and cegt.loc["collisions", "ours"] == claim.ours
+    assert cegt.loc["reward", "paper"] == "93,359 (Fig. 8); 162,388 (Fig. 13)"
+    egt = rows[(rows.case == "Case 1") & (rows.policy == "egt")].set_index("quantity")
+    ranking = table[table.claim == "Case 1: CEGT has fewer collisions than egt"].iloc[0]
+    assert egt.loc["collisions", "cegt_better"] == ranking.verdict
+    assert rp.verdict_counts(table) == table.verdict.value_counts().reindex(
+        ["reproduced", "not reproduced", "not comparable"], fill_value=0).to_dict()
+    with pytest.raises(ValueError, match="other claims"):
+        rp.headline(table.iloc[::-1])

@@ -263,6 +263,71 @@ def to_markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------- the headline numbers
+
+HEADLINE_CASES = {"case1": "Case 1", "case2_p100": "Case 2"}
+HEADLINE_POLICIES = ("cegt", "egt", "nash", "stackelberg")
+HEADLINE_COLUMNS = ["case", "policy", "quantity", "figure", "paper", "ours", "ci_low", "ci_high",
+                    "verdict", "ranking", "cegt_better"]
+
+
+def headline(table: pd.DataFrame) -> pd.DataFrame:
+    """The paper's headline numbers beside ours, read from a reproduction table: for each case and
+    each of CEGT, EGT, Nash and Stackelberg, the mean collisions per run (Figs. 9, 17) and the
+    cumulative total reward at t = 10 s (Figs. 8, 13; the paper gives Case 2's only as a ranking),
+    with the claim's verdict, and in `cegt_better` the verdict of the ranking claim that CEGT does
+    better than that policy on the same runs, whose statement is `ranking` (both empty where the
+    paper makes none).
+
+    Rows of `table` are matched to `claims()` by position; a table of other claims (another
+    version) raises ValueError."""
+    known = claims()
+    rows = table[["claim", "experiment"]].astype(str).to_numpy().tolist()
+    if rows != [[c.text, c.experiment] for c in known]:
+        raise ValueError("the reproduction table has other claims than this version's")
+    by_id = {c.id: (c, table.iloc[i]) for i, c in enumerate(known)}
+
+    def ranked(claim_id: str) -> dict:
+        if claim_id not in by_id:
+            return {"ranking": "", "cegt_better": ""}
+        claim, row = by_id[claim_id]
+        return {"ranking": _paper_text(claim), "cegt_better": str(row.verdict)}
+
+    out = []
+    for exp, case in HEADLINE_CASES.items():
+        for policy in HEADLINE_POLICIES:
+            found = by_id.get(f"{exp}-collisions-{policy}")
+            if found is not None:
+                claim, row = found
+                out.append({"case": case, "policy": policy, "quantity": "collisions",
+                            "figure": claim.figure, "paper": _paper_text(claim), "ours": row.ours,
+                            "ci_low": row.ci_low, "ci_high": row.ci_high,
+                            "verdict": str(row.verdict),
+                            **ranked(f"{exp}-fewest-collisions-vs-{policy}")})
+            prefix = exp.split("_")[0]  # reward claims are named case1-..., case2-...
+            rewards = [by_id[i] for i in (f"{prefix}-reward-{policy}-8",
+                                          f"{prefix}-reward-{policy}-13") if i in by_id]
+            ranking = f"{prefix}-reward-cegt-above-{policy}"
+            if rewards or ranking in by_id:
+                _, row = rewards[0] if rewards else (None, None)
+                out.append({
+                    "case": case, "policy": policy, "quantity": "reward",
+                    "figure": ", ".join(c.figure for c, _ in rewards) or by_id[ranking][0].figure,
+                    "paper": "; ".join(f"{c.paper:,.0f} ({c.figure})" for c, _ in rewards),
+                    "ours": np.nan if row is None else row.ours,
+                    "ci_low": np.nan if row is None else row.ci_low,
+                    "ci_high": np.nan if row is None else row.ci_high,
+                    "verdict": "" if row is None else str(row.verdict),
+                    **ranked(ranking)})
+    return pd.DataFrame(out, columns=HEADLINE_COLUMNS)
+
+
+def verdict_counts(table: pd.DataFrame) -> dict[str, int]:
+    """How many claims of a reproduction table are reproduced, not reproduced, not comparable."""
+    return {k: int((table.verdict == k).sum())
+            for k in ("reproduced", "not reproduced", "not comparable")}
+
+
 def comparison_table(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
     """Reproduction tables of the same claims at different constants, side by side: claim, figure
     and paper once, then `ours (LABEL)` and `verdict (LABEL)` for each table in order."""
