@@ -28,7 +28,8 @@ def require_browser():
 
 
 def render(page_path: Path, screenshot: Path | None = None) -> dict:
-    """Load a local HTML file; return image load states, console errors and failed requests."""
+    """Load a local HTML file; return image load states, console errors, requests that left the
+    machine and the text of the first section heading."""
     from playwright.sync_api import sync_playwright
 
     errors, requests = [], []
@@ -42,8 +43,10 @@ def render(page_path: Path, screenshot: Path | None = None) -> dict:
         page.goto(page_path.resolve().as_uri(), wait_until="load")
         images = page.evaluate("Array.from(document.images).map(i => [i.alt, i.complete, "
                                "i.naturalWidth, i.naturalHeight])")
+        heading = page.evaluate("(document.querySelector('h2') || {}).textContent || ''")
         if screenshot is not None:
             page.screenshot(path=str(screenshot), full_page=False)
         browser.close()
     outside = [u for u in requests if not u.startswith(("file:", "data:"))]
-    return {"images": images, "errors": errors, "outside_requests": outside}
+    return {"images": images, "errors": errors, "outside_requests": outside,
+            "first_heading": heading.strip()}

@@ -68,7 +68,7 @@ def _wait_until(proc, condition, timeout=120.0):
 
 def _outputs(out: Path) -> dict[str, bytes]:
     """Every final output, the report's (run-dependent) run time blanked, and so its checksum in
-    the top-level manifest."""
+    the top-level manifest and in build.json."""
     files = {}
     for path in sorted(out.rglob("*")):
         if path.is_file():
@@ -79,6 +79,10 @@ def _outputs(out: Path) -> dict[str, bytes]:
                 manifest = json.loads(data)
                 manifest["files"].pop("report.html")
                 data = json.dumps(manifest, sort_keys=True).encode()
+            if path == out / "build.json":  # it records the report's checksum too
+                stamps = json.loads(data)
+                stamps["outputs"]["report"]["files"].pop("report.html")
+                data = json.dumps(stamps, sort_keys=True).encode()
             files[str(path.relative_to(out))] = data
     return files
 

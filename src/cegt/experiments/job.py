@@ -8,25 +8,36 @@ Layout of the output folder:
   sumo_collisions.csv  Case 1 and Case 2 collision counts of every policy inside SUMO, beside ours
                        (when the extra cegt[sumo] is installed; data/sumo_case1|2/ hold the runs)
   comparison.csv|md    with --beside OTHER: this folder's table beside OTHER's, claim by claim
-  report.html          the self-contained report
-  manifest.json        SHA-256 of every output above and of each data/NAME/manifest.json, written
-                       last: a folder without it was interrupted while its outputs were built
+  report.html          the self-contained report, opening with a summary
+  build.json           for every output above, the digest of its inputs and the SHA-256 of its
+                       files: a rerun rebuilds only the outputs whose inputs or files changed
+  manifest.json        SHA-256 of every output above (build.json aside: a record of how they were
+                       made, which a rebuild may rewrite) and of each data/NAME/manifest.json,
+                       written last: a folder without it was interrupted while its outputs were
+                       built
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
+from importlib import metadata
 from pathlib import Path
 from typing import Callable
+
+import pandas as pd
 
 from ..config import ConfigError, dumps_toml
 from ..results import (
     Results,
     ResultsError,
+    inside,
     load_results,
     remove_stale_temporaries,
+    sha256,
     verify,
     version,
     write_manifest,
@@ -34,10 +45,31 @@ from ..results import (
 )
 from . import paper_sumo
 from .paper import paper_experiments, run_all
-from .reproduction import RULES, comparison_table, reproduction_table, to_csv, to_markdown
+from .reproduction import (
+    RULES,
+    comparison_table,
+    headline,
+    reproduction_table,
+    to_csv,
+    to_markdown,
+    verdict_counts,
+)
 
 JOB_FILE = "job.json"
 MANIFEST = "manifest.json"
+BUILD = "build.json"
+# The figures the report's summary shows: collisions, reward, TTC and speed of Case 1.
+KEY_FIGURES = ("fig09_case1_collisions", "fig13_case1_reward", "fig10_case1_ttc_all",
+               "fig14_case1_speed")
+# The source files that make the outputs (read, not imported: a rerun with nothing to rebuild
+# never imports the plotting code), and the libraries whose versions their bytes depend on.
+_PACKAGE = Path(__file__).resolve().parent.parent
+CODE = {"figures": _PACKAGE / "viz" / "figures.py", "style": _PACKAGE / "viz" / "style.py",
+        "report": _PACKAGE / "viz" / "report.py", "job": Path(__file__).resolve(),
+        "reproduction": _PACKAGE / "experiments" / "reproduction.py",
+        "paper_sumo": _PACKAGE / "experiments" / "paper_sumo.py",
+        "results": _PACKAGE / "results.py"}
+LIBRARIES = ("matplotlib", "numpy", "pandas", "scipy")
 
 
 @dataclass(frozen=True)
@@ -145,86 +177,279 @@ def load_sumo(out: Path, job: Job) -> dict[str, Results] | None:
     return paper_sumo.load_all(job.sumo_experiments(), out / "data")
 
 
-def build_outputs(out: Path, data: dict[str, Results], job: Job, simulated_s: float,
+def build_outputs(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
                   progress: bool = True, beside: Path | None = None,
-                  sumo_data: dict[str, Results] | None = None) -> Path:
+                  sumo_data: Mapping[str, Results] | None = None, force: bool = False) -> Path:
     """Figures, reproduction table and report from the experiments' results (no simulation).
-    `sumo_data`: the SUMO section's results (`paper_sumo`), None where there are none."""
-    from ..viz.figures import FIGURES, render_all
-    from ..viz.report import FigureEntry, build_report, comparison_html, sumo_html
+    `sumo_data`: the SUMO section's results (`paper_sumo`), None where there are none.
 
+    Each output is rebuilt only when the digest of its inputs (the manifests of the data folders
+    it reads, its parameters, the source of the code that makes it) or one of its files differs
+    from what `build.json` recorded when it was last written (`force`: rebuild every output).
+    An experiment's tables are read only when an output that draws on them is rebuilt, and when
+    nothing at all has changed the plotting code is not even imported."""
     start = time.perf_counter()
     (out / MANIFEST).unlink(missing_ok=True)
-    figures_dir = out / "figures"
-    figures_dir.mkdir(parents=True, exist_ok=True)
-    for folder in (out, figures_dir):  # what a killed run was writing
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    for folder in (out, out / "figures"):  # what a killed run was writing
         remove_stale_temporaries(folder)
-    from tqdm import tqdm
-
-    with tqdm(total=len(FIGURES), desc="figures", unit=" fig",
-              disable=not progress or None) as bar:
-        render_all(data, figures_dir, curve_runs=job.runs_curves,
-                   progress=lambda name, seconds: bar.update(1))
-    table = reproduction_table(data, curve_runs=job.runs_curves)
-    write_text(out / "reproduction.csv", to_csv(table))
+    stamps = Stamps.read(out, force)
     judged = job.sumo_experiments() if sumo_data is not None else []
-    if judged:
-        sumo_table = paper_sumo.collision_table(judged, sumo_data, data)
-        note = paper_sumo.intro(sumo_table, job.seed)
-        write_text(out / "sumo_collisions.csv", paper_sumo.to_csv(sumo_table))
+    # An experiment's content: its manifest names the SHA-256 of every file of its folder.
+    sources = {name: sha256(out / "data" / name / MANIFEST)
+               for name in list(data) + [e.name for e in judged]}
+    note = None if judged else paper_sumo.skipped_note(job.runs_sumo) or (
+        "SUMO section skipped: this folder has no SUMO results; rerun cegt paper.")
+    # Everything any output depends on: when it is what the last build recorded and every output
+    # is as that build wrote it, there is nothing to do.
+    everything = _digest("all", job.as_dict(), sources, note, _beside_inputs(beside),
+                         _code(*CODE.values()) + _libraries(*LIBRARIES))
+    if stamps.inputs == everything and stamps.all_fresh():
+        figures = stamps.figures()
     else:
-        sumo_table = None
-        note = paper_sumo.skipped_note(job.runs_sumo) or (
-            "SUMO section skipped: this folder has no SUMO results; rerun cegt paper.")
-        (out / "sumo_collisions.csv").unlink(missing_ok=True)
-    write_text(out / "reproduction.md", to_markdown(table) + "\n"
-               + paper_sumo.to_markdown(sumo_table, note))
-    entries = [FigureEntry(name, spec.caption, spec.claim, figures_dir / f"{name}.png")
-               for name, spec in FIGURES.items()]
-    summaries = {name: res.summary().round(3) for name, res in data.items()}
-    configs = {name: dumps_toml(res.config, res.version) for name, res in data.items()}
-    extra = []
-    if beside is not None:
-        other_job, other_table = load_table(beside)
-        labels = _labels(job, out, other_job, beside)
-        pair = {labels[0]: table, labels[1]: other_table}
-        pair = dict(sorted(pair.items(), key=lambda kv: kv[0] != "default"))
-        both = comparison_table(pair)
-        write_text(out / "comparison.csv", to_csv(both))
-        write_text(out / "comparison.md", comparison_markdown(both, list(pair)))
-        extra.append((f"Reproduction table at the {' and the '.join(pair)} constants",
-                      comparison_html(both, list(pair), beside)))
-    extra.append(("Collisions judged by SUMO", sumo_html(sumo_table, note)))
-    runtime = simulated_s + (time.perf_counter() - start)
-    page = build_report(table, entries, configs, version(), runtime, summaries, RULES, extra)
-    report = out / "report.html"
-    write_text(report, page)
+        figures = _build(out, data, job, simulated_s, start, progress, beside, sumo_data,
+                         judged, sources, note, stamps)
+        stamps.done(everything)
     # Last: the manifest marks the outputs complete and ties them to the data they came from.
     outputs = [JOB_FILE, "reproduction.csv", "reproduction.md", "report.html"]
     outputs += [n for n in ("comparison.csv", "comparison.md", "sumo_collisions.csv")
                 if (out / n).is_file()]
-    outputs += [f"figures/{name}.{ext}" for name in FIGURES for ext in ("png", "pdf")]
-    outputs += [f"data/{name}/{MANIFEST}" for name in list(data) + [e.name for e in judged]]
+    outputs += [f"figures/{name}.{ext}" for name in figures for ext in ("png", "pdf")]
+    outputs += [f"data/{name}/{MANIFEST}" for name in sources]
     write_manifest(out, outputs)
-    return report
+    return out / "report.html"
+
+
+def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float, start: float,
+           progress: bool, beside: Path | None, sumo_data: Mapping[str, Results] | None,
+           judged: list, sources: dict[str, str], note: str | None, stamps: Stamps) -> list[str]:
+    """Rebuild each output whose inputs or files changed; returns the names of the figures."""
+    from tqdm import tqdm
+
+    from ..viz.figures import FIGURES, render_all
+    from ..viz.report import FigureEntry, build_report, comparison_html, summary_html, sumo_html
+
+    # Figures: each from the experiments it draws.
+    figures_dir = out / "figures"
+    figure_code = _code(CODE["figures"], CODE["style"]) + _libraries("matplotlib", "numpy",
+                                                                      "pandas")
+    figure_inputs = {name: _digest("figure", name, job.runs_curves, figure_code,
+                                   {k: sources.get(k) for k in spec.data})
+                     for name, spec in FIGURES.items()}
+    figure_files = {name: [f"figures/{name}.{ext}" for ext in ("png", "pdf")] for name in FIGURES}
+    stale = [name for name in FIGURES
+             if not stamps.fresh(f"figures/{name}", figure_inputs[name], figure_files[name])]
+    with tqdm(total=len(stale), desc="figures", unit=" fig", disable=not progress or None) as bar:
+        def drawn(name, seconds):
+            stamps.record(f"figures/{name}", figure_inputs[name], figure_files[name])
+            bar.update(1)
+        if stale:
+            render_all(data, figures_dir, curve_runs=job.runs_curves, progress=drawn, names=stale)
+
+    # The reproduction table and the SUMO section.
+    table_files = ["reproduction.csv", "reproduction.md"] + (["sumo_collisions.csv"]
+                                                             if judged else [])
+    table_inputs = _digest("tables", job.runs_curves, job.seed, note, sources,
+                           _code(CODE["reproduction"], CODE["paper_sumo"])
+                           + _libraries("numpy", "pandas", "scipy"))
+    if not stamps.fresh("tables", table_inputs, table_files):
+        table = reproduction_table(data, curve_runs=job.runs_curves)
+        write_text(out / "reproduction.csv", to_csv(table))
+        if judged:
+            sumo_table = paper_sumo.collision_table(judged, sumo_data, data)
+            write_text(out / "sumo_collisions.csv", paper_sumo.to_csv(sumo_table))
+        else:
+            sumo_table = None
+            (out / "sumo_collisions.csv").unlink(missing_ok=True)
+        write_text(out / "reproduction.md", to_markdown(table) + "\n" + paper_sumo.to_markdown(
+            sumo_table, paper_sumo.intro(sumo_table, job.seed) if judged else note))
+        stamps.record("tables", table_inputs, table_files)
+    # The report and the side-by-side table read the table as written, so that they are the same
+    # whether the table was rebuilt just now or not.
+    table = read_table(out / "reproduction.csv")
+    ours = job.preset
+    tables, figure_folders = {ours: table}, {ours: figures_dir}
+    if beside is not None:
+        other_job, other_table = load_table(beside)
+        ours, theirs = _labels(job, out, other_job, beside)
+        order = sorted((ours, theirs), key=lambda label: label != "default")
+        tables = {label: table if label == ours else other_table for label in order}
+        figure_folders = {label: figures_dir if label == ours else beside / "figures"
+                          for label in order}
+        comparison_files = ["comparison.csv", "comparison.md"]
+        comparison_inputs = _digest("comparison", order, _frame_digest(table),
+                                    _frame_digest(other_table), _code(CODE["reproduction"]))
+        if not stamps.fresh("comparison", comparison_inputs, comparison_files):
+            both = comparison_table(tables)
+            write_text(out / "comparison.csv", to_csv(both))
+            write_text(out / "comparison.md", comparison_markdown(both, order))
+            stamps.record("comparison", comparison_inputs, comparison_files)
+
+    # The report: the summary, the table, every figure, the configurations.
+    own = {name: figures_dir / f"{name}.png" for name in FIGURES}
+    key_figures = {label: {n: folder / f"{n}.png" for n in KEY_FIGURES
+                           if (folder / f"{n}.png").is_file()}
+                   for label, folder in figure_folders.items()}
+    report_inputs = _digest(
+        "report", sources, note, str(beside) if beside is not None else None,
+        _code(CODE["report"], CODE["job"], CODE["results"]),
+        {label: _frame_digest(t) for label, t in tables.items()},
+        sha256(out / "sumo_collisions.csv") if judged else None,
+        {name: sha256(path) for name, path in own.items()},
+        {label: {n: sha256(p) for n, p in figs.items()} for label, figs in key_figures.items()})
+    if not stamps.fresh("report", report_inputs, ["report.html"]):
+        entries = [FigureEntry(name, spec.caption, spec.claim, own[name])
+                   for name, spec in FIGURES.items()]
+        summaries = {name: res.summary().round(3) for name, res in data.items()}
+        configs = {name: dumps_toml(res.config, res.version) for name, res in data.items()}
+        captions = {n: f"{FIGURES[n].paper}: {FIGURES[n].caption}" for n in KEY_FIGURES}
+        summary = summary_html({label: (verdict_counts(t), _headline(t))
+                                for label, t in tables.items()}, key_figures, captions,
+                               own=ours)
+        extra = []
+        if beside is not None:
+            extra.append((f"Reproduction table at the {' and the '.join(tables)} constants",
+                          comparison_html(comparison_table(tables), list(tables), beside)))
+        if judged:
+            sumo_table = pd.read_csv(out / "sumo_collisions.csv",
+                                     dtype={"our_collisions_engine_alone": "Int64"})
+            extra.append(("Collisions judged by SUMO",
+                          sumo_html(sumo_table, paper_sumo.intro(sumo_table, job.seed))))
+        else:
+            extra.append(("Collisions judged by SUMO", sumo_html(None, note)))
+        runtime = simulated_s + (time.perf_counter() - start)
+        page = build_report(table, entries, configs, version(), runtime, summaries, RULES, extra,
+                            summary)
+        write_text(out / "report.html", page)
+        stamps.record("report", report_inputs, ["report.html"])
+    return list(FIGURES)
+
+
+def _beside_inputs(beside: Path | None) -> dict | None:
+    """What the outputs read from the --beside folder: its job, its table, its key figures."""
+    if beside is None:
+        return None
+    files = [JOB_FILE, "reproduction.csv"] + [f"figures/{n}.png" for n in KEY_FIGURES]
+    return {"folder": str(beside), "files": {f: sha256(beside / f) if (beside / f).is_file()
+                                             else None for f in files}}
+
+
+# ---------------------------------------------------------------- what is up to date
+
+
+class Stamps:
+    """`build.json`: for each output, the digest of its inputs and the SHA-256 of every file it
+    wrote, rewritten (through a temporary name) after each output is written. An output is fresh
+    when both still match; an unreadable or edited `build.json` makes every output stale."""
+
+    def __init__(self, out: Path, entries: dict, inputs: str | None = None):
+        self.out, self.entries, self.inputs = out, entries, inputs
+        self.asked: set[str] = set()  # the outputs this build made or found fresh
+
+    @classmethod
+    def read(cls, out: Path, force: bool = False) -> Stamps:
+        """The stamps of `out` (none with `force`, so that every output is rebuilt)."""
+        if force:
+            return cls(out, {})
+        try:
+            stored = json.loads((out / BUILD).read_text(encoding="utf-8"))
+            entries, inputs = stored["outputs"], stored.get("inputs")
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return cls(out, {})
+        return cls(out, entries, inputs) if isinstance(entries, dict) else cls(out, {})
+
+    def fresh(self, name: str, inputs: str, files: list[str] | None = None) -> bool:
+        """Output `name` was last built from `inputs` and its files (`files`, if given, must be
+        the ones recorded) are unchanged."""
+        self.asked.add(name)
+        entry = self.entries.get(name)
+        if not isinstance(entry, dict) or entry.get("inputs") != inputs:
+            return False
+        recorded = entry.get("files")
+        if not isinstance(recorded, dict) or (files is not None
+                                              and sorted(recorded) != sorted(files)):
+            return False
+        try:
+            return all(sha256(inside(self.out, f)) == digest for f, digest in recorded.items())
+        except (OSError, ResultsError):
+            return False
+
+    def all_fresh(self) -> bool:
+        """Every recorded output's files are as recorded (the whole build is up to date)."""
+        return bool(self.entries) and all(
+            isinstance(e, dict) and self.fresh(name, e.get("inputs"))
+            for name, e in self.entries.items())
+
+    def figures(self) -> list[str]:
+        return [name.split("/", 1)[1] for name in self.entries if name.startswith("figures/")]
+
+    def record(self, name: str, inputs: str, files: list[str]) -> None:
+        self.asked.add(name)
+        self.entries[name] = {"inputs": inputs, "files": {f: sha256(self.out / f) for f in files}}
+        self.inputs = None  # the whole is up to date only once `done` says so
+        self._write()
+
+    def done(self, inputs: str) -> None:
+        """Every output is now built from `inputs` (the digest of everything they depend on);
+        outputs this build did not make (a comparison of an earlier --beside) are forgotten."""
+        self.entries = {k: v for k, v in self.entries.items() if k in self.asked}
+        self.inputs = inputs
+        self._write()
+
+    def _write(self) -> None:
+        write_text(self.out / BUILD, json.dumps(
+            {"cegt_version": version(), "inputs": self.inputs, "outputs": self.entries},
+            indent=1, sort_keys=True) + "\n")
+
+
+def _digest(*parts) -> str:
+    """SHA-256 of JSON-serialisable parts (the inputs of one output)."""
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode("utf-8")).hexdigest()
+
+
+def _code(*paths: Path) -> list[str]:
+    """The package version and the SHA-256 of each source file: editing the code that makes an
+    output makes it stale."""
+    return [version()] + [sha256(p) for p in paths]
+
+
+def _libraries(*names: str) -> list[str]:
+    """Versions of the libraries an output's bytes depend on (read without importing them)."""
+    return [f"{n}=={metadata.version(n)}" for n in names]
+
+
+def _frame_digest(table: pd.DataFrame) -> str:
+    return _digest(to_csv(table))
+
+
+def read_table(path: Path) -> pd.DataFrame:
+    """A reproduction table as written to reproduction.csv."""
+    return pd.read_csv(path, dtype={"paper": str})
+
+
+def _headline(table: pd.DataFrame) -> pd.DataFrame | None:
+    """The headline rows of a reproduction table; None for a table of another version's claims."""
+    try:
+        return headline(table)
+    except ValueError:
+        return None
 
 
 def rebuild(out: Path, progress: bool = True, beside: Path | None = None) -> Path:
-    """`cegt report DIR`: rebuild figures, table and page from DIR/data without simulating."""
+    """`cegt report DIR`: rebuild every figure, table and the page from DIR/data without
+    simulating (whether or not they are up to date)."""
     job, data = load_job(out)
     return build_outputs(out, data, job, simulated_s=0.0, progress=progress, beside=beside,
-                         sumo_data=load_sumo(out, job))
+                         sumo_data=load_sumo(out, job), force=True)
 
 
 def load_table(folder: Path):
     """The job and the reproduction table of another `cegt paper` folder (for --beside)."""
-    import pandas as pd
-
     try:
         params = json.loads((folder / JOB_FILE).read_text(encoding="utf-8"))
         job = Job(**{k: params[k] for k in ("runs_collisions", "runs_curves", "seed", "quick")},
                   preset=params.get("preset", "default"))
-        table = pd.read_csv(folder / "reproduction.csv")
+        table = read_table(folder / "reproduction.csv")
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise ResultsError(f"--beside {folder}: not a finished `cegt paper` folder "
                            f"({err.__class__.__name__})") from None
