@@ -133,10 +133,33 @@ def _parser() -> argparse.ArgumentParser:
     ca.add_argument("--seed", type=int, default=0,
                     help="seed of the simulations and of the Latin hypercube (default 0)")
     ca.add_argument("--duration", type=float, default=None, help="simulated seconds (default 10)")
+    ca.add_argument("--objective", default="cegt", choices=("cegt", "gaps"),
+                    help="cegt: CEGT's own claims (default; presets CASE-calibrated); gaps: also "
+                         "the paper's CEGT-vs-EGT gaps, simulating both, over the readings' "
+                         "switches too (presets CASE-gaps)")
     ca.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
     ca.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="a Dask scheduler address, or 'local' (extra cegt[distributed])")
     ca.add_argument("--quiet", action="store_true", help="no progress output")
+
+    rd = sub.add_parser("readings", help="CEGT against EGT under each reading of the causal "
+                        "module (R1-R5 and combinations), on both cases, at the default, literal "
+                        "and calibrated constants: paired tests and effect sizes")
+    rd.add_argument("--out", required=True, help="output folder; rerun to resume")
+    rd.add_argument("--runs", type=int, default=100, help="paired runs per cell (default 100)")
+    rd.add_argument("--seed", type=int, default=0, help="seed (default 0), the same in every cell")
+    rd.add_argument("--duration", type=float, default=None, help="simulated seconds (default 10)")
+    rd.add_argument("--readings", default=None, metavar="NAME,...",
+                    help="readings to run, comma list (default: all; see docs/reproduction.md)")
+    rd.add_argument("--constants", default=None, metavar="NAME,...",
+                    help="sets of constants, comma list of default, literal, calibrated "
+                         "(default: all)")
+    rd.add_argument("--quick", action="store_true",
+                    help="a fast check: at most 8 runs of 2 s per cell")
+    rd.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    rd.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="a Dask scheduler address, or 'local' (extra cegt[distributed])")
+    rd.add_argument("--quiet", action="store_true", help="no progress output")
 
     de = sub.add_parser("density", help="traffic-density study on the ring road: flow, speed, "
                         "collisions per vehicle-km and TTC per density and policy, and the "
@@ -411,19 +434,48 @@ def cmd_density(args) -> int:
     return 0
 
 
+def cmd_readings(args) -> int:
+    from .experiments.readings import make_study, run_study, write_outputs
+
+    _check_run_args(args)
+    study = make_study(args.runs, args.seed, args.quick, args.readings, args.constants,
+                       args.duration)
+    out = check_out_dir(args.out)
+    cells = len(study.experiments())
+    if not args.quiet:
+        for note in study.missing:
+            print(f"cegt readings: left out, not in this version: {note}")
+    finished = []
+
+    def on_done(exp, skipped):
+        finished.append(exp.name)
+        if not args.quiet:
+            print(f"  [{len(finished)}/{cells}] {exp.name}: "
+                  f"{'complete, skipped' if skipped else 'done'}", flush=True)
+    start = time.perf_counter()
+    data = run_study(study, out, args.workers, args.scheduler, on_done)
+    written = write_outputs(study, data, out)
+    if not args.quiet:
+        print(f"cegt readings: {cells} cells in {time.perf_counter() - start:.1f} s; "
+              f"{out}/readings.md, {out}/readings.html, {len(written)} file(s)")
+    return 0
+
+
 def cmd_calibrate(args) -> int:
-    from .experiments.calibrate import Settings, run_calibration
+    from .experiments.calibrate import Settings, preset_suffix, run_calibration
 
     _check_run_args(args)
     _positive("--budget", args.budget)
     out = check_out_dir(args.out)
-    settings = Settings(runs=args.runs, seed=args.seed, duration=args.duration)
+    settings = Settings(runs=args.runs, seed=args.seed, duration=args.duration,
+                        objective=args.objective)
     best = run_calibration(out, settings, args.budget, args.workers, args.scheduler,
                            log=None if args.quiet else print)
     if not args.quiet:
+        name = preset_suffix(settings)
         print(f"cegt calibrate: best objective {best['objective']:.4g} after "
               f"{best['evaluations']} evaluations; {out}/calibration.md, presets "
-              f"{out}/case1-calibrated.toml, {out}/case2-calibrated.toml")
+              f"{out}/case1-{name}.toml, {out}/case2-{name}.toml")
     return 0
 
 
@@ -480,11 +532,11 @@ def cmd_animate(args) -> int:
 COMMANDS = {"simulate": cmd_simulate, "sumo": cmd_sumo, "paper": cmd_paper, "report": cmd_report,
             "animate": cmd_animate, "bench": cmd_bench, "scenarios": cmd_scenarios,
             "config": cmd_config, "sensitivity": cmd_sensitivity, "calibrate": cmd_calibrate,
-            "density": cmd_density}
+            "density": cmd_density, "readings": cmd_readings}
 
 
 # Commands that save each finished piece as they go, and skip it when rerun.
-RESUMABLE = ("paper", "sensitivity", "calibrate", "density")
+RESUMABLE = ("paper", "sensitivity", "calibrate", "density", "readings")
 
 
 def main(argv: list[str] | None = None) -> int:

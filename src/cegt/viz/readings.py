@@ -1,0 +1,198 @@
+"""Figure and page of `cegt readings`: CEGT against EGT under each reading of the causal module.
+
+The figure has a row per metric and a column per set of constants. In each panel a reading is a
+row, and each case a marker: the matched-pairs rank-biserial correlation of the paired
+differences CEGT - EGT, with its 95 % bootstrap interval, signed so that right of 0 means CEGT is
+better in the paper's direction (fewer collisions, less time below 4 s TTC, more reward). The
+rank-biserial correlation is on the same -1..1 scale for every metric, so panels compare at a
+glance; the mean differences in their own units are in readings.md. A filled marker is a
+one-sided Wilcoxon p < 0.05 (either way), a hollow one is not significant.
+"""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..results import atomic_write
+from . import style
+
+CASE_STYLE = {"case1": ("o", "#0072B2", "Case 1"), "case2": ("s", "#E69F00", "Case 2")}
+
+
+def _save(fig, path: Path, fmt: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda p: fig.savefig(p, format=fmt, dpi=style.DPI,
+                                             metadata={"Software": None} if fmt == "png"
+                                             else {"Creator": None, "Producer": None,
+                                                   "CreationDate": None}))
+    return path
+
+
+def readings_figure(table: pd.DataFrame):
+    from ..experiments.readings import METRIC_LABELS, METRICS
+
+    constants = list(dict.fromkeys(table.constants))
+    readings = list(dict.fromkeys(table.reading))
+    fig = style.new_figure(3.1 * len(constants) + 1.6, 0.22 * len(readings) * len(METRICS) + 2.4)
+    axes = np.atleast_2d(fig.subplots(len(METRICS), len(constants), sharex=True, sharey=True,
+                                      squeeze=False))
+    y = np.arange(len(readings))[::-1]
+    for i, m in enumerate(METRICS):
+        for j, k in enumerate(constants):
+            ax = axes[i, j]
+            ax.axvline(0.0, color="#888", linewidth=0.8)
+            for offset, (case, (marker, color, label)) in zip((0.17, -0.17), CASE_STYLE.items(),
+                                                            strict=True):
+                part = table[(table.metric == m) & (table.constants == k) & (table.case == case)]
+                part = part.set_index("reading").reindex(readings)
+                sign = -1.0 if (part.direction == "less").any() else 1.0
+                r = sign * part.rank_biserial.to_numpy(float)
+                lo = sign * part.rb_ci_low.to_numpy(float)
+                hi = sign * part.rb_ci_high.to_numpy(float)
+                lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+                significant = (part.holds.fillna(False) | part.worse.fillna(False)).to_numpy(bool)
+                ax.errorbar(r, y + offset, xerr=[r - lo, hi - r], fmt="none", ecolor=color,
+                            elinewidth=1.0, capsize=0)
+                for filled in (True, False):
+                    pick = significant == filled
+                    ax.scatter(r[pick], (y + offset)[pick], marker=marker, s=18,
+                               facecolors=color if filled else "white", edgecolors=color,
+                               linewidths=1.0, zorder=3, label=label if filled or
+                               not significant.any() else None)
+            ax.set_xlim(-1.05, 1.05)
+            ax.grid(axis="x", color="#eee", linewidth=0.6)
+            if i == 0:
+                ax.set_title(f"{k} constants", fontsize=10)
+            if j == 0:
+                ax.set_ylabel(METRIC_LABELS[m], fontsize=9)
+                ax.set_yticks(y, readings, fontsize=7)
+            if i == len(METRICS) - 1:
+                ax.set_xlabel("rank-biserial r (> 0: CEGT better)", fontsize=8)
+            ax.tick_params(labelsize=7)
+    handles = [axes[0, 0].scatter([], [], marker=mk, s=18, color=c, label=lab)
+               for mk, c, lab in CASE_STYLE.values()]
+    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=8, frameon=False)
+    fig.suptitle("CEGT against EGT under each reading: paired effect, 95 % bootstrap CI "
+                 "(filled: Wilcoxon p < 0.05)", fontsize=10)
+    return fig
+
+
+def render_readings(table: pd.DataFrame, folder: Path) -> list[Path]:
+    """figures/readings.png and .pdf."""
+    fig = readings_figure(table)
+    return [_save(fig, folder / "readings.png", "png"), _save(fig, folder / "readings.pdf", "pdf")]
+
+
+def _markdown_table_html(markdown: str) -> str:
+    """The markdown of `cegt readings` as HTML: its table rows, paragraphs and lists."""
+    out, rows, items = [], [], []
+
+    def cells(line):
+        return [c.strip() for c in line.strip().strip("|").split("|")]
+
+    def inline(text):
+        text = html.escape(text)
+        parts = text.split("**")
+        text = "".join(f"<b>{p}</b>" if k % 2 else p for k, p in enumerate(parts))
+        parts = text.split("`")
+        return "".join(f"<code>{p}</code>" if k % 2 else p for k, p in enumerate(parts))
+
+    def flush():
+        if rows:
+            head = "".join(f"<th>{inline(c)}</th>" for c in rows[0])
+            body = "".join("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r) + "</tr>"
+                           for r in rows[2:])
+            out.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+            rows.clear()
+        if items:
+            out.append("<ul>" + "".join(f"<li>{inline(i)}</li>" for i in items) + "</ul>")
+            items.clear()
+
+    for line in markdown.splitlines():
+        if line.startswith("|"):
+            rows.append(cells(line))
+            continue
+        if line.startswith("- "):
+            items.append(line[2:])
+            continue
+        flush()
+        if line.startswith("# "):
+            out.append(f"<h1>{inline(line[2:])}</h1>")
+        elif line.strip():
+            out.append(f"<p>{inline(line)}</p>")
+    flush()
+    return "\n".join(out)
+
+
+def readings_html(table: pd.DataFrame, markdown: str, png: Path) -> str:
+    """A self-contained page (inline style, the figure as a data URI): figure, then the table."""
+    from .report import CSS, _image
+
+    body = _markdown_table_html(markdown)
+    head, _, rest = body.partition("\n")
+    return ("<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+            "<title>cegt readings</title>"
+            f"<style>{CSS}</style></head><body>{head}\n"
+            f"<figure><img alt='effect sizes per reading' src='{_image(png)}'>"
+            f"<figcaption>{html.escape(__doc__.split(chr(10) + chr(10))[1].replace(chr(10), ' '))}"
+            f"</figcaption></figure>\n{rest}</body></html>\n")
+
+
+def gaps_projections_figure(history: list[dict], summary: dict, space: tuple):
+    """`cegt calibrate --objective gaps`: the objective against every searched field; a switch
+    (a category) is drawn at its option's position, jittered."""
+    from ..experiments.calibrate import Choice, default_values
+    from .calibration import PHASE_COLORS, _floor, _phase
+
+    cols = 6
+    rows = int(np.ceil(len(space) / cols))
+    fig = style.new_figure(2.2 * cols, 1.9 * rows + 0.4)
+    axes = fig.subplots(rows, cols, sharey=True).ravel()
+    objective = _floor(np.array([r["objective"] for r in history], float))
+    phases = np.array([_phase(r) for r in history])
+    jitter = np.random.Generator(np.random.PCG64(0)).uniform(-0.15, 0.15, len(history))
+    for ax, dim, default in zip(axes, space, default_values(space), strict=False):
+        if isinstance(dim, Choice):
+            def pos(v, dim=dim):
+                return float(dim.options.index(v))
+            x = np.array([pos(r[dim.key]) for r in history]) + jitter
+            ax.set_xticks(range(len(dim.options)), [str(o) for o in dim.options], fontsize=7)
+            ax.set_xlim(-0.5, len(dim.options) - 0.5)
+        else:
+            def pos(v):
+                return float(v)
+            x = np.array([r[dim.key] for r in history], float)
+            if dim.log:
+                ax.set_xscale("log")
+        for phase in ("lhs", "poll"):
+            mask = phases == phase
+            ax.scatter(x[mask], objective[mask], s=5, color=PHASE_COLORS[phase], alpha=0.7)
+        ax.scatter([pos(default)], [_floor(np.array([history[0]["objective"]]))[0]], marker="x",
+                   color="black", s=30, zorder=4)
+        ax.scatter([pos(summary["values"][dim.key])], [max(summary["objective"], 1e-3)],
+                   marker="*", color="#D55E00", s=70, zorder=5)
+        ax.set_yscale("log")
+        ax.set_title(dim.key, fontsize=7)
+        style.finish_axes(ax)
+        ax.tick_params(labelsize=7)
+    for ax in axes[len(space):]:
+        ax.set_visible(False)
+    for ax in axes[::cols]:
+        ax.set_ylabel("J (log)", fontsize=8)
+    fig.suptitle("gaps objective against each searched field (grey: Latin hypercube, blue: "
+                 "pattern search, x: defaults, star: best)", fontsize=9)
+    return fig
+
+
+def render_gaps_calibration(history: list[dict], summary: dict, space: tuple,
+                            folder: Path) -> list[Path]:
+    """figures/convergence.png and figures/projections.png of a gaps calibration."""
+    from .calibration import convergence_figure
+
+    return [_save(convergence_figure(history), Path(folder) / "convergence.png", "png"),
+            _save(gaps_projections_figure(history, summary, space),
+                  Path(folder) / "projections.png", "png")]
