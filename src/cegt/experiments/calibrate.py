@@ -595,7 +595,7 @@ def run_calibration(out: Path, settings: Settings, budget: int, workers: int = 1
     else:
         from ..viz.readings import render_gaps_calibration
 
-        render_gaps_calibration(history, summary, space, out / "figures")
+        render_gaps_calibration(history, summary, space, default_values(space), out / "figures")
     return summary
 
 

@@ -414,6 +414,6 @@ def write_outputs(study: Study, data: dict[str, Results], out: Path) -> list[Pat
                                                   lineterminator="\n"))
     markdown = to_markdown(study, table)
     write_text(out / "readings.md", markdown)
-    figures = render_readings(table, out / "figures")
+    figures = render_readings(table, METRIC_LABELS, out / "figures")
     write_text(out / "readings.html", readings_html(table, markdown, figures[0]))
     return [out / "readings.csv", out / "readings.md", out / "readings.html", *figures]

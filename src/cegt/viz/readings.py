@@ -32,16 +32,16 @@ def _save(fig, path: Path, fmt: str) -> Path:
     return path
 
 
-def readings_figure(table: pd.DataFrame):
-    from ..experiments.readings import METRIC_LABELS, METRICS
-
+def readings_figure(table: pd.DataFrame, labels: dict[str, str]):
+    """`labels`: metric -> axis label, in the order of the rows."""
+    metrics = list(labels)
     constants = list(dict.fromkeys(table.constants))
     readings = list(dict.fromkeys(table.reading))
-    fig = style.new_figure(3.1 * len(constants) + 1.6, 0.22 * len(readings) * len(METRICS) + 2.4)
-    axes = np.atleast_2d(fig.subplots(len(METRICS), len(constants), sharex=True, sharey=True,
+    fig = style.new_figure(3.1 * len(constants) + 1.6, 0.22 * len(readings) * len(metrics) + 2.4)
+    axes = np.atleast_2d(fig.subplots(len(metrics), len(constants), sharex=True, sharey=True,
                                       squeeze=False))
     y = np.arange(len(readings))[::-1]
-    for i, m in enumerate(METRICS):
+    for i, m in enumerate(metrics):
         for j, k in enumerate(constants):
             ax = axes[i, j]
             ax.axvline(0.0, color="#888", linewidth=0.8)
@@ -68,9 +68,9 @@ def readings_figure(table: pd.DataFrame):
             if i == 0:
                 ax.set_title(f"{k} constants", fontsize=10)
             if j == 0:
-                ax.set_ylabel(METRIC_LABELS[m], fontsize=9)
+                ax.set_ylabel(labels[m], fontsize=9)
                 ax.set_yticks(y, readings, fontsize=7)
-            if i == len(METRICS) - 1:
+            if i == len(metrics) - 1:
                 ax.set_xlabel("rank-biserial r (> 0: CEGT better)", fontsize=8)
             ax.tick_params(labelsize=7)
     handles = [axes[0, 0].scatter([], [], marker=mk, s=18, color=c, label=lab)
@@ -81,9 +81,9 @@ def readings_figure(table: pd.DataFrame):
     return fig
 
 
-def render_readings(table: pd.DataFrame, folder: Path) -> list[Path]:
+def render_readings(table: pd.DataFrame, labels: dict[str, str], folder: Path) -> list[Path]:
     """figures/readings.png and .pdf."""
-    fig = readings_figure(table)
+    fig = readings_figure(table, labels)
     return [_save(fig, folder / "readings.png", "png"), _save(fig, folder / "readings.pdf", "pdf")]
 
 
@@ -142,10 +142,9 @@ def readings_html(table: pd.DataFrame, markdown: str, png: Path) -> str:
             f"</figcaption></figure>\n{rest}</body></html>\n")
 
 
-def gaps_projections_figure(history: list[dict], summary: dict, space: tuple):
+def gaps_projections_figure(history: list[dict], summary: dict, space: tuple, defaults: tuple):
     """`cegt calibrate --objective gaps`: the objective against every searched field; a switch
-    (a category) is drawn at its option's position, jittered."""
-    from ..experiments.calibrate import Choice, default_values
+    (a category, a field with `options`) is drawn at its option's position, jittered."""
     from .calibration import PHASE_COLORS, _floor, _phase
 
     cols = 6
@@ -155,8 +154,8 @@ def gaps_projections_figure(history: list[dict], summary: dict, space: tuple):
     objective = _floor(np.array([r["objective"] for r in history], float))
     phases = np.array([_phase(r) for r in history])
     jitter = np.random.Generator(np.random.PCG64(0)).uniform(-0.15, 0.15, len(history))
-    for ax, dim, default in zip(axes, space, default_values(space), strict=False):
-        if isinstance(dim, Choice):
+    for ax, dim, default in zip(axes, space, defaults, strict=False):
+        if hasattr(dim, "options"):
             def pos(v, dim=dim):
                 return float(dim.options.index(v))
             x = np.array([pos(r[dim.key]) for r in history]) + jitter
@@ -188,11 +187,11 @@ def gaps_projections_figure(history: list[dict], summary: dict, space: tuple):
     return fig
 
 
-def render_gaps_calibration(history: list[dict], summary: dict, space: tuple,
+def render_gaps_calibration(history: list[dict], summary: dict, space: tuple, defaults: tuple,
                             folder: Path) -> list[Path]:
     """figures/convergence.png and figures/projections.png of a gaps calibration."""
     from .calibration import convergence_figure
 
     return [_save(convergence_figure(history), Path(folder) / "convergence.png", "png"),
-            _save(gaps_projections_figure(history, summary, space),
+            _save(gaps_projections_figure(history, summary, space, defaults),
                   Path(folder) / "projections.png", "png")]
