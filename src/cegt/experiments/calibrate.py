@@ -297,19 +297,18 @@ def gap_metrics(case: str, values: tuple, settings: Settings,
     """CEGT's metrics of one case (as `case_metrics`) and EGT's on the same runs, with the paired
     one-sided Wilcoxon p of CEGT beating EGT (fewer collisions, less time below 4 s TTC, more
     reward without A_causal)."""
-    from .readings import REWARD_PLAIN, with_plain_reward
     from .reproduction import wilcoxon_p
 
     res = simulate(case, policies="cegt,egt", runs=settings.runs,
                    seed=settings.seed if seed is None else seed, duration=settings.duration,
                    overrides=overrides(values, settings.space))
-    runs = with_plain_reward(res) if REWARD_PLAIN not in res.runs.columns else res.runs
+    runs = res.runs
     mine = runs[runs.policy == "cegt"].set_index("run").sort_index()
     theirs = runs[runs.policy == "egt"].set_index("run").sort_index()
 
     def diff(column):
         return (mine[column] - theirs.loc[mine.index, column]).to_numpy(float)
-    plain_c, plain_e = float(mine[REWARD_PLAIN].mean()), float(theirs[REWARD_PLAIN].mean())
+    plain_c, plain_e = (float(t.total_reward_no_causal.mean()) for t in (mine, theirs))
     return {"collisions": float(mine.collisions.mean()),
             "egt_collisions": float(theirs.collisions.mean()),
             "av_speed": float(_av_speed(res, "cegt").mean()),
@@ -325,7 +324,7 @@ def gap_metrics(case: str, values: tuple, settings: Settings,
             "reward_gap": (plain_c - plain_e) / max(abs(plain_e), 1e-9),
             "p_collisions": wilcoxon_p(diff("collisions"), "less"),
             "p_ttc": wilcoxon_p(diff("time_ttc_below_4s"), "less"),
-            "p_reward": wilcoxon_p(diff(REWARD_PLAIN), "greater"),
+            "p_reward": wilcoxon_p(diff("total_reward_no_causal"), "greater"),
             "imitation": float(mine.imitation_share.mean()),
             "egt_imitation": float(theirs.imitation_share.mean())}
 

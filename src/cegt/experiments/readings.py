@@ -53,7 +53,7 @@ INFO_FILE = "readings.json"
 ALPHA = 0.05
 QUICK_RUNS = 8
 QUICK_DURATION = 2.0  # s
-# The reward without A_causal, per run: the engine's column where it has one, else computed here.
+# The reward without A_causal, per run (the engine's runs table).
 REWARD_PLAIN = "total_reward_no_causal"
 METRICS = ("collisions", "time_ttc_below_4s", "total_reward", REWARD_PLAIN)
 METRIC_LABELS = {"collisions": "collisions per run",
@@ -211,35 +211,14 @@ def make_study(runs: int = 100, seed: int = 0, quick: bool = False, readings: st
 # ---------------------------------------------------------------- running
 
 
-def causal_sum(res: Results) -> pd.Series:
-    """Sum of A_causal over every step and vehicle of each (policy, run): what CEGT's realised
-    reward holds beyond its behaviour. Needs the trajectories of every step."""
-    t = res.trajectories
-    t = t[t.step > 0]
-    return t.groupby(["policy", "run"], observed=True).a_causal.sum()
-
-
-def with_plain_reward(res: Results) -> pd.DataFrame:
-    """The runs table with REWARD_PLAIN (the engine's column if it has one under that name)."""
-    runs = res.runs.copy()
-    if REWARD_PLAIN not in runs.columns:
-        sums = causal_sum(res)
-        keys = pd.MultiIndex.from_arrays([runs.policy.astype(str), runs.run])
-        sums.index = pd.MultiIndex.from_arrays([sums.index.get_level_values(0).astype(str),
-                                                sums.index.get_level_values(1)])
-        runs[REWARD_PLAIN] = runs.total_reward.to_numpy() - sums.reindex(keys).fillna(
-            0.0).to_numpy()
-    return runs
-
-
 def run_cell(exp: Experiment, seed: int, folder: Path) -> str:
-    """Simulate one cell and save it with the reward without A_causal, keeping of the
-    trajectories only step 0 (runs in a worker)."""
+    """Simulate one cell and save it, keeping of the trajectories only step 0 (runs in a
+    worker)."""
     config = exp.config(seed)
     res = simulate(config)
     traj = res.trajectories
     slim = Results(config=res.config, trajectories=traj[traj.step == 0].reset_index(drop=True),
-                   runs=with_plain_reward(res), vehicles=res.vehicles,
+                   runs=res.runs, vehicles=res.vehicles,
                    steps=res.steps.iloc[0:0], version=res.version)
     slim.save(folder)
     return exp.name
@@ -325,8 +304,6 @@ def study_table(study: Study, data: dict[str, Results]) -> pd.DataFrame:
     for cell in study.cells():
         exp = study.cell(*cell)
         runs = data[exp.name].runs
-        if REWARD_PLAIN not in runs.columns:
-            runs = with_plain_reward(data[exp.name])
         mine = runs[runs.policy == "cegt"].set_index("run").sort_index()
         theirs = runs[runs.policy == "egt"].set_index("run").sort_index()
         common = mine.index.intersection(theirs.index)
