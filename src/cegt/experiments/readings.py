@@ -324,12 +324,41 @@ def study_table(study: Study, data: dict[str, Results]) -> pd.DataFrame:
 # ---------------------------------------------------------------- outputs
 
 
+def _num(value: float) -> str:
+    """+-3 significant digits; sums of exact zeros that came out at 1e-18 print as 0."""
+    return "+0" if abs(value) < 1e-9 else f"{value:+.3g}"
+
+
 def _cell_text(row) -> str:
     if np.isnan(row.mean_diff):
         return ""
-    mark = " **yes**" if row.holds else ""
-    return (f"{row.mean_diff:+.3g} ({row.diff_ci_low:+.3g} to {row.diff_ci_high:+.3g}), "
+    mark = " **yes**" if row.holds else " (worse)" if row.worse else ""
+    return (f"{_num(row.mean_diff)} ({_num(row.diff_ci_low)} to {_num(row.diff_ci_high)}), "
             f"r {row.rank_biserial:+.2f}, p {row.p_value:.2g}{mark}")
+
+
+BEHAVIOUR = ("collisions", "time_ttc_below_4s", REWARD_PLAIN)
+
+
+def overview_markdown(table: pd.DataFrame) -> list[str]:
+    """A reading x constants grid: per case, one sign per behaviour metric (collisions, time below
+    4 s TTC, reward without A_causal): + CEGT significantly better, - significantly worse, . no
+    significant difference (one-sided Wilcoxon, p < 0.05 either way)."""
+    constants = list(dict.fromkeys(table.constants))
+    lines = ["| reading | " + " | ".join(f"{k}: case 1, case 2" for k in constants) + " |",
+             "|" + "---|" * (1 + len(constants))]
+    for reading in dict.fromkeys(table.reading):
+        cells = []
+        for k in constants:
+            signs = []
+            for case in CASE_LABELS:
+                part = table[(table.reading == reading) & (table.constants == k)
+                             & (table.case == case)].set_index("metric")
+                signs.append("".join("+" if part.loc[m, "holds"] else "-" if part.loc[m, "worse"]
+                                     else "." for m in BEHAVIOUR))
+            cells.append(" ".join(f"`{s}`" for s in signs))
+        lines.append(f"| {reading} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def verdict(table: pd.DataFrame) -> dict:
@@ -339,7 +368,7 @@ def verdict(table: pd.DataFrame) -> dict:
     wide = table.pivot_table(index=["constants", "case", "reading"], columns="metric",
                              values="holds", aggfunc="first")
     out = {"cells": int(len(wide)), **{m: int(wide[m].sum()) for m in METRICS if m in wide}}
-    behaviour = [m for m in ("collisions", "time_ttc_below_4s", REWARD_PLAIN) if m in wide]
+    behaviour = [m for m in BEHAVIOUR if m in wide]
     both = wide[behaviour].all(axis=1)
     out["all_behaviour"] = int(both.sum())
     out["all_behaviour_cells"] = [" / ".join(k) for k in wide.index[both.to_numpy()]]
@@ -355,7 +384,13 @@ def to_markdown(study: Study, table: pd.DataFrame) -> str:
              "paired difference CEGT - EGT (95 % bootstrap interval), matched-pairs rank-biserial "
              "correlation r, one-sided Wilcoxon p in the paper's direction; **yes** where CEGT is "
              "better with p < 0.05. Fewer collisions and less time below 4 s TTC are better, more "
-             "reward is better. Imitation: mean share of imitating decisions of CEGT / EGT.", ""]
+             "reward is better; (worse): CEGT significantly worse. Imitation: mean share of imitating "
+             "decisions of CEGT / EGT.", ""]
+    lines += ["Overview: per case, one sign per behaviour metric (collisions, time below 4 s TTC, "
+              "reward without A_causal): `+` CEGT significantly better than EGT, `-` "
+              "significantly worse, `.` no significant difference (one-sided Wilcoxon p < "
+              f"{ALPHA} either way).", "", *overview_markdown(table), "",
+              "Every cell and metric:", ""]
     head = ["constants", "case", "reading", *(METRIC_LABELS[m] for m in METRICS), "imitation"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (constants, case, reading), part in table.groupby(["constants", "case", "reading"],
@@ -371,7 +406,8 @@ def to_markdown(study: Study, table: pd.DataFrame) -> str:
               + f"; all three behaviour metrics at once (collisions, TTC, reward without "
               f"A_causal) in {v['all_behaviour']}"
               + (f" ({', '.join(v['all_behaviour_cells'])})" if v["all_behaviour_cells"] else "")
-              + "."]
+              + ". CEGT significantly worse: "
+              + ", ".join(f"{METRIC_LABELS[m]} in {v['worse'][m]}" for m in METRICS) + "."]
     lines += ["", "Readings:", ""]
     lines += [f"- {r.name}: {r.what}" + (f" (`--set {' --set '.join(r.sets)}`)" if r.sets else "")
               for r in study.readings]
