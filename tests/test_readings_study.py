@@ -28,15 +28,17 @@ def study_dir(tmp_path_factory):
 def test_table_has_a_row_per_cell_and_metric(study_dir):
     table = pd.read_csv(study_dir / "readings.csv")
     assert list(table.columns) == readings.TABLE_COLUMNS
-    cells = table[["constants", "case", "reading"]].drop_duplicates()
-    assert len(cells) == 1 * 2 * 2
+    cells = table[["constants", "case", "reading", "against"]].drop_duplicates()
+    assert len(cells) == 1 * 2 * 2 * 2
     assert set(table.reading) == {"baseline", "R1-beta50"} and set(table.case) == {"case1",
                                                                                    "case2"}
-    assert (table.groupby(["case", "reading"]).metric.apply(tuple) == readings.METRICS).all()
+    assert set(table.against) == set(readings.AGAINST)
+    assert (table.groupby(["case", "reading", "against"]).metric.apply(tuple)
+            == readings.METRICS).all()
     assert (table.n == 4).all()
     assert set(table.direction) == {"less", "greater"}
     text = (study_dir / "readings.md").read_text()
-    assert text.count("| default | case") == 4
+    assert text.count("| default | case") == 8 and "Against `egt-matched`" in text
     for name in ("readings.html", "figures/readings.png", "figures/readings.pdf", "readings.json"):
         assert (study_dir / name).is_file(), name
     assert "data:image/png;base64," in (study_dir / "readings.html").read_text()
@@ -52,6 +54,12 @@ def test_cells_pair_cegt_and_egt_on_the_same_initial_states(study_dir):
     assert np.array_equal(mine[["x", "v"]].to_numpy(), theirs[["x", "v"]].to_numpy())
     assert res.config.causal.beta == 50.0
     assert "total_reward_no_causal" in res.runs.columns
+    # The matched control: EGT alone, same switches and initial states, imitating at CEGT's rate.
+    control = load_results(study_dir / "data/default/case2/R1-beta50/matched")
+    assert set(control.runs.policy) == {"egt"} and control.config.causal.beta == 50.0
+    assert control.config.evolution.p_imitation == readings.matched_rate(res) != 0.5
+    first = control.trajectories[control.trajectories.step == 0].sort_values(["run", "vehicle"])
+    assert np.array_equal(first[["x", "v"]].to_numpy(), mine[["x", "v"]].to_numpy())
 
 
 def test_rerun_skips_complete_cells_and_redoes_a_broken_one(study_dir, capsys):
@@ -65,6 +73,11 @@ def test_rerun_skips_complete_cells_and_redoes_a_broken_one(study_dir, capsys):
     log = capsys.readouterr().out
     assert log.count("complete, skipped") == 3
     assert "default/case1/baseline: done" in log
+    assert (study_dir / "readings.csv").read_bytes() == table
+    (study_dir / "data/default/case2/baseline/matched/manifest.json").unlink()  # no control
+    assert main(["readings", "--out", str(study_dir), *TINY[:-1]]) == 0
+    log = capsys.readouterr().out
+    assert log.count("complete, skipped") == 3 and "default/case2/baseline: done" in log
     assert (study_dir / "readings.csv").read_bytes() == table
 
 
@@ -185,5 +198,7 @@ def test_gaps_calibration_end_to_end(tmp_path, capsys):
     assert text.startswith("# case1-gaps") and "CEGT beats EGT" in (out / "calibration.md") \
         .read_text()
     assert (out / "figures/projections.png").is_file()
+    assert set(best["matched"]) == {"case1", "case2"}
+    assert "the matched control" in (out / "calibration.md").read_text()
     assert main(args) == 0  # the rerun reads the switches back and evaluates nothing again
     assert "evaluation(s)" not in capsys.readouterr().out

@@ -581,11 +581,17 @@ def run_calibration(out: Path, settings: Settings, budget: int, workers: int = 1
                               "objective": holdout["objective"], "matches": holdout["matches"]}
         date = None
     summary["date"] = date or datetime.date.today().isoformat()
+    history = sorted(search.history.values(), key=lambda r: r["index"])
+    if settings.objective == "gaps":
+        matched = matched_controls(out, history, settings, workers, scheduler, log)
+        summary["matched"] = matched.get(best["index"]) or matched_check(values, settings)
+        summary["beats_matched"] = {"beats_egt": len(matched),
+                                    "beats_matched": sum(map(beats_matched,
+                                                             matched.values()))}
     write_text(best_path, json.dumps(summary, indent=2, sort_keys=True) + "\n")
     for case in CASES:
         write_text(out / f"{case}-{preset_suffix(settings)}.toml",
                    preset_text(case, summary, settings, budget, summary["date"]))
-    history = sorted(search.history.values(), key=lambda r: r["index"])
     write_text(out / "calibration.md", summary_markdown(summary, history, settings))
     if settings.objective == "cegt":
         from ..viz.calibration import render_calibration
@@ -672,7 +678,90 @@ def summary_markdown(summary: dict, history: list[dict], settings: Settings) -> 
                     lines.append(f"| {d.key} | {min(vals):g} | {max(vals):g} |")
     if gaps:
         lines += ["", beats_text(history)]
+        if "matched" in summary:
+            lines += ["", matched_text(summary["matched"])]
+            counts = summary["beats_matched"]
+            lines += ["", f"Of the {counts['beats_egt']} evaluations where CEGT beats EGT, CEGT "
+                      f"also beats the matched control (EGT imitating at CEGT's measured rate, "
+                      f"same test) in {counts['beats_matched']}: where it does not, the gap "
+                      "came from how often each policy imitates, not from the causal "
+                      "information."]
     return "\n".join(lines) + "\n"
+
+
+def matched_check(values: tuple, settings: Settings) -> dict:
+    """At `values`: CEGT against EGT imitating at CEGT's own measured rate (the matched control),
+    per case. EGT's p_imitation is searched (R4), so a gap between CEGT and EGT may come from how
+    often each imitates rather than from the causal information; this control keeps only the
+    latter. Paired one-sided Wilcoxon p of CEGT beating it on collisions and reward (without
+    A_causal)."""
+    from .reproduction import wilcoxon_p
+
+    out = {}
+    sets = overrides(values, settings.space)
+    for case in CASES:
+        common = dict(runs=settings.runs, seed=settings.seed, duration=settings.duration)
+        res = simulate(case, policies="cegt", overrides=sets, **common)
+        rate = round_sig(float(res.runs.imitation_share.mean()))  # as readings.matched_rate
+        control = simulate(case, policies="egt",
+                           overrides=sets + [f"evolution.p_imitation={rate!r}"], **common)
+        mine = res.runs.set_index("run").sort_index()
+        theirs = control.runs.set_index("run").sort_index()
+
+        def diff(column, mine=mine, theirs=theirs):
+            return (mine[column] - theirs[column]).to_numpy(float)
+        out[case] = {"p_imitation": rate, "collisions": float(mine.collisions.mean()),
+                     "matched_collisions": float(theirs.collisions.mean()),
+                     "p_collisions": wilcoxon_p(diff("collisions"), "less"),
+                     "reward_no_causal": float(mine.total_reward_no_causal.mean()),
+                     "matched_reward_no_causal": float(theirs.total_reward_no_causal.mean()),
+                     "p_reward": wilcoxon_p(diff("total_reward_no_causal"), "greater")}
+    return out
+
+
+MATCHED_FILE = "matched.json"
+
+
+def matched_controls(out: Path, history: list[dict], settings: Settings, workers: int,
+                     scheduler: str | None, log) -> dict[int, dict]:
+    """`matched_check` at the best point and at every evaluation where CEGT beats EGT (`beats`),
+    keyed by evaluation index; kept in DIR/matched.json and computed only where missing."""
+    path = out / MATCHED_FILE
+    stored = {int(k): v for k, v in (_read_json(path) or {}).items()}
+    best = min(history, key=lambda r: (r["objective"], r["index"]))
+    wanted = [r for r in history if beats(r) or r is best]
+    todo = [r for r in wanted if r["index"] not in stored]
+    if todo and log is not None:
+        log(f"  matched control: {len(todo)} evaluation(s), {len(wanted) - len(todo)} from "
+            f"{MATCHED_FILE}")
+
+    def done(i, result):
+        stored[todo[i]["index"]] = result
+        write_text(path, json.dumps({str(k): v for k, v in sorted(stored.items())}, indent=2,
+                                    sort_keys=True) + "\n")
+    space = settings.space
+    map_tasks(matched_check, [(tuple(r[d.key] for d in space), settings) for r in todo],
+              workers, scheduler, on_done=done)
+    return {r["index"]: stored[r["index"]] for r in wanted if beats(r)} | \
+        {best["index"]: stored[best["index"]]}
+
+
+def beats_matched(matched: dict) -> bool:
+    """CEGT beats the matched control as `beats` asks of EGT: fewer collisions in both cases and
+    more reward without A_causal in Case 1, each p < 0.05."""
+    return all(m["p_collisions"] < 0.05 and m["collisions"] < m["matched_collisions"]
+               for m in matched.values()) and matched["case1"]["p_reward"] < 0.05 \
+        and matched["case1"]["reward_no_causal"] > matched["case1"]["matched_reward_no_causal"]
+
+
+def matched_text(matched: dict) -> str:
+    parts = [f"{case}: CEGT {m['collisions']:.2f} collisions against {m['matched_collisions']:.2f} "
+             f"(p = {m['p_collisions']:.2g}), reward without A_causal {m['reward_no_causal']:.4g} "
+             f"against {m['matched_reward_no_causal']:.4g} (p = {m['p_reward']:.2g})"
+             for case, m in matched.items()]
+    rates = ", ".join(f"{m['p_imitation']:g}" for m in matched.values())
+    return ("At the best point, against EGT imitating at CEGT's measured rate (p_imitation = "
+            f"{rates}; the matched control): " + "; ".join(parts) + ".")
 
 
 def beats(row: dict) -> bool:

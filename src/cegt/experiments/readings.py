@@ -49,6 +49,8 @@ from .paper import Experiment, check_configs, pending, run_points
 from .reproduction import BOOTSTRAP, bootstrap_ci, wilcoxon_p
 
 POLICIES = ("cegt", "egt")
+MATCHED = "matched"  # the control: EGT at CEGT's measured imitation rate
+AGAINST = ("egt", "egt-matched")
 INFO_FILE = "readings.json"
 ALPHA = 0.05
 QUICK_RUNS = 8
@@ -211,29 +213,65 @@ def make_study(runs: int = 100, seed: int = 0, quick: bool = False, readings: st
 # ---------------------------------------------------------------- running
 
 
-def run_cell(exp: Experiment, seed: int, folder: Path) -> str:
-    """Simulate one cell and save it, keeping of the trajectories only step 0 (runs in a
-    worker)."""
-    config = exp.config(seed)
-    res = simulate(config)
+def _slim(res: Results) -> Results:
+    """`res` with the trajectories of step 0 only (the initial states, to check the pairing)."""
     traj = res.trajectories
-    slim = Results(config=res.config, trajectories=traj[traj.step == 0].reset_index(drop=True),
-                   runs=res.runs, vehicles=res.vehicles,
-                   steps=res.steps.iloc[0:0], version=res.version)
-    slim.save(folder)
+    return Results(config=res.config, trajectories=traj[traj.step == 0].reset_index(drop=True),
+                   runs=res.runs, vehicles=res.vehicles, steps=res.steps.iloc[0:0],
+                   version=res.version)
+
+
+def matched_rate(res: Results) -> float:
+    """CEGT's mean imitation share over the cell's runs, to 4 significant digits: the fixed rate
+    at which EGT imitates as often as CEGT did (the matched control)."""
+    share = res.runs[res.runs.policy == "cegt"].imitation_share.mean()
+    return float(f"{share:.4g}")
+
+
+def run_cell(exp: Experiment, seed: int, folder: Path) -> str:
+    """Simulate one cell and save it; then EGT alone at CEGT's measured imitation rate (the
+    matched control) under FOLDER/matched/. The cell's own manifest is written last, so a
+    complete cell has its control (runs in a worker)."""
+    res = simulate(exp.config(seed))
+    control = Experiment(f"{exp.name}/{MATCHED}", exp.scenario, ("egt",), exp.runs,
+                         exp.overrides + (f"evolution.p_imitation={matched_rate(res)!r}",),
+                         exp.duration)
+    (folder / "manifest.json").unlink(missing_ok=True)
+    _slim(simulate(control.config(seed))).save(folder / MATCHED)
+    _slim(res).save(folder)
     return exp.name
+
+
+def _has_control(folder: Path) -> bool:
+    from ..results import ResultsError, verify
+
+    try:
+        verify(folder / MATCHED)
+    except ResultsError:
+        return False
+    return True
 
 
 def run_study(study: Study, out: Path, workers: int = 1, scheduler: str | None = None,
               on_done: Callable[[Experiment, bool], None] | None = None) -> dict[str, Results]:
-    """Run the cells that are not complete yet, each saved as it finishes; load every cell."""
+    """Run the cells that are not complete yet, each saved as it finishes; load every cell
+    (key: the cell's name) and its matched control (key: NAME/matched)."""
     data_dir = out / "data"
     data_dir.mkdir(parents=True, exist_ok=True)
     write_text(out / INFO_FILE, json.dumps(study.as_dict(), indent=2, sort_keys=True) + "\n")
     experiments = study.experiments()
-    todo = pending(experiments, study.seed, data_dir, on_done)
+    todo = pending(experiments, study.seed, data_dir)
+    todo += [e for e in experiments if e not in todo and not _has_control(data_dir / e.name)]
+    if on_done is not None:
+        for e in experiments:
+            if e not in todo:
+                on_done(e, True)
     run_points(run_cell, todo, study.seed, data_dir, workers, scheduler, on_done)
-    return {e.name: load_results(data_dir / e.name) for e in experiments}
+    data = {}
+    for e in experiments:
+        data[e.name] = load_results(data_dir / e.name)
+        data[f"{e.name}/{MATCHED}"] = load_results(data_dir / e.name / MATCHED)
+    return data
 
 
 # ---------------------------------------------------------------- statistics
@@ -292,32 +330,38 @@ def _seed(*parts) -> int:
     return zlib.crc32("|".join(map(str, parts)).encode())
 
 
-TABLE_COLUMNS = ["constants", "case", "reading", "metric", "direction", "n", "cegt", "egt",
+TABLE_COLUMNS = ["constants", "case", "reading", "against", "metric", "direction", "n", "cegt",
+                 "egt",
                  "mean_diff", "diff_ci_low", "diff_ci_high", "rank_biserial", "rb_ci_low",
-                 "rb_ci_high", "p_value", "holds", "worse", "imitation_cegt", "imitation_egt"]
+                 "rb_ci_high", "p_value", "holds", "worse", "imitation_cegt", "imitation_egt",
+                 "p_imitation_egt"]
 
 
 def study_table(study: Study, data: dict[str, Results]) -> pd.DataFrame:
-    """One row per (constants, case, reading, metric): CEGT against EGT over the paired runs,
-    with both policies' mean imitation share for context."""
+    """One row per (constants, case, reading, against, metric): CEGT against EGT under the same
+    switches (`against` = egt) and against EGT at CEGT's own imitation rate (egt-matched), over
+    the paired runs; both policies' mean imitation share and EGT's fixed rate for context."""
     rows = []
     for cell in study.cells():
         exp = study.cell(*cell)
         runs = data[exp.name].runs
         mine = runs[runs.policy == "cegt"].set_index("run").sort_index()
-        theirs = runs[runs.policy == "egt"].set_index("run").sort_index()
-        common = mine.index.intersection(theirs.index)
-        share = {p: float(t.loc[common, "imitation_share"].mean()) for p, t in
-                 (("cegt", mine), ("egt", theirs))}
         constants, case, reading = cell
-        for m in METRICS:
-            result = compare(mine.loc[common, m].to_numpy(float),
-                             theirs.loc[common, m].to_numpy(float), DIRECTION[m],
-                             _seed(exp.name, m))
-            rows.append({"constants": constants.name, "case": CASE_LABELS[case],
-                         "reading": reading.name, "metric": m, "direction": DIRECTION[m],
-                         **result, "imitation_cegt": share["cegt"],
-                         "imitation_egt": share["egt"]})
+        for against, res in zip(AGAINST, (data[exp.name], data[f"{exp.name}/{MATCHED}"]),
+                                strict=True):
+            theirs = res.runs[res.runs.policy == "egt"].set_index("run").sort_index()
+            common = mine.index.intersection(theirs.index)
+            share = {p: float(t.loc[common, "imitation_share"].mean()) for p, t in
+                     (("cegt", mine), ("egt", theirs))}
+            for m in METRICS:
+                result = compare(mine.loc[common, m].to_numpy(float),
+                                 theirs.loc[common, m].to_numpy(float), DIRECTION[m],
+                                 _seed(exp.name, against, m))
+                rows.append({"constants": constants.name, "case": CASE_LABELS[case],
+                             "reading": reading.name, "against": against, "metric": m,
+                             "direction": DIRECTION[m], **result,
+                             "imitation_cegt": share["cegt"], "imitation_egt": share["egt"],
+                             "p_imitation_egt": res.config.evolution.p_imitation})
     return pd.DataFrame(rows, columns=TABLE_COLUMNS)
 
 
@@ -361,10 +405,11 @@ def overview_markdown(table: pd.DataFrame) -> list[str]:
     return lines
 
 
-def verdict(table: pd.DataFrame) -> dict:
-    """How many cells have CEGT better than EGT (p < 0.05, paper's direction) per metric, in how
-    many all three behaviour metrics hold at once (collisions, TTC, reward without A_causal), and
-    per metric how many have CEGT significantly worse (`worse`)."""
+def verdict(table: pd.DataFrame, against: str = "egt") -> dict:
+    """How many cells have CEGT better than `against` (p < 0.05, paper's direction) per metric,
+    in how many all three behaviour metrics hold at once (collisions, TTC, reward without
+    A_causal), and per metric how many have CEGT significantly worse (`worse`)."""
+    table = table[table.against == against]
     wide = table.pivot_table(index=["constants", "case", "reading"], columns="metric",
                              values="holds", aggfunc="first")
     out = {"cells": int(len(wide)), **{m: int(wide[m].sum()) for m in METRICS if m in wide}}
@@ -376,38 +421,52 @@ def verdict(table: pd.DataFrame) -> dict:
     return out
 
 
+AGAINST_TEXT = {"egt": "EGT under the same switches (its own fixed rate p_imitation)",
+                "egt-matched": "EGT at CEGT's measured imitation rate (the matched control: "
+                               "what is left is what the causal information adds beyond how "
+                               "often CEGT imitates)"}
+
+
+def _verdict_line(v: dict, against: str) -> str:
+    return (f"Cells: {v['cells']}. CEGT better than {against} (p < {ALPHA}): "
+            + ", ".join(f"{METRIC_LABELS[m]} in {v[m]}" for m in METRICS if m in v)
+            + "; all three behaviour metrics at once (collisions, TTC, reward without "
+            f"A_causal) in {v['all_behaviour']}"
+            + (f" ({', '.join(v['all_behaviour_cells'])})" if v["all_behaviour_cells"] else "")
+            + ". CEGT significantly worse: "
+            + ", ".join(f"{METRIC_LABELS[m]} in {v['worse'][m]}" for m in METRICS) + ".")
+
+
 def to_markdown(study: Study, table: pd.DataFrame) -> str:
     lines = ["# CEGT against EGT under each reading of the causal module", "",
              f"{study.runs} paired runs per cell (seed {study.seed}"
              + (f", {study.duration:g} s" if study.duration is not None else "")
-             + "; CEGT and EGT start every run from the same initial state). Each entry: mean "
-             "paired difference CEGT - EGT (95 % bootstrap interval), matched-pairs rank-biserial "
-             "correlation r, one-sided Wilcoxon p in the paper's direction; **yes** where CEGT is "
-             "better with p < 0.05. Fewer collisions and less time below 4 s TTC are better, more "
-             "reward is better; (worse): CEGT significantly worse. Imitation: mean share of imitating "
-             "decisions of CEGT / EGT.", ""]
-    lines += ["Overview: per case, one sign per behaviour metric (collisions, time below 4 s TTC, "
-              "reward without A_causal): `+` CEGT significantly better than EGT, `-` "
-              "significantly worse, `.` no significant difference (one-sided Wilcoxon p < "
-              f"{ALPHA} either way).", "", *overview_markdown(table), "",
-              "Every cell and metric:", ""]
-    head = ["constants", "case", "reading", *(METRIC_LABELS[m] for m in METRICS), "imitation"]
-    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for (constants, case, reading), part in table.groupby(["constants", "case", "reading"],
-                                                          sort=False):
+             + "; CEGT and EGT start every run from the same initial state). CEGT is compared "
+             "with two EGTs: " + "; ".join(f"`{k}`, {t}" for k, t in AGAINST_TEXT.items())
+             + ".", "",
+             "Overview: per case, one sign per behaviour metric (collisions, time below 4 s TTC, "
+             "reward without A_causal): `+` CEGT significantly better, `-` significantly worse, "
+             f"`.` no significant difference (one-sided Wilcoxon p < {ALPHA} either way)."]
+    for against in AGAINST:
+        part = table[table.against == against]
+        lines += ["", f"Against `{against}`:", "", *overview_markdown(part), "",
+                  _verdict_line(verdict(table, against), against)]
+    lines += ["", "Every cell and metric. Each entry: mean paired difference CEGT - EGT (95 % "
+              "bootstrap interval), matched-pairs rank-biserial correlation r, one-sided Wilcoxon "
+              "p in the paper's direction; **yes** where CEGT is better with p < 0.05, (worse) "
+              "where it is significantly worse. Fewer collisions and less time below 4 s TTC are "
+              "better, more reward is better. Imitation: mean share of imitating decisions of "
+              "CEGT / EGT."]
+    head = ["constants", "case", "reading", "against", *(METRIC_LABELS[m] for m in METRICS),
+            "imitation"]
+    lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (constants, case, reading, against), part in table.groupby(
+            ["constants", "case", "reading", "against"], sort=False):
         by = part.set_index("metric")
         first = part.iloc[0]
-        cells = [constants, case, reading, *(_cell_text(by.loc[m]) for m in METRICS),
+        cells = [constants, case, reading, against, *(_cell_text(by.loc[m]) for m in METRICS),
                  f"{first.imitation_cegt:.2f} / {first.imitation_egt:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
-    v = verdict(table)
-    lines += ["", f"Cells: {v['cells']}. CEGT better than EGT (p < {ALPHA}): "
-              + ", ".join(f"{METRIC_LABELS[m]} in {v[m]}" for m in METRICS if m in v)
-              + f"; all three behaviour metrics at once (collisions, TTC, reward without "
-              f"A_causal) in {v['all_behaviour']}"
-              + (f" ({', '.join(v['all_behaviour_cells'])})" if v["all_behaviour_cells"] else "")
-              + ". CEGT significantly worse: "
-              + ", ".join(f"{METRIC_LABELS[m]} in {v['worse'][m]}" for m in METRICS) + "."]
     lines += ["", "Readings:", ""]
     lines += [f"- {r.name}: {r.what}" + (f" (`--set {' --set '.join(r.sets)}`)" if r.sets else "")
               for r in study.readings]

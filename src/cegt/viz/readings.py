@@ -5,8 +5,10 @@ row, and each case a marker: the matched-pairs rank-biserial correlation of the 
 differences CEGT - EGT, with its 95 % bootstrap interval, signed so that right of 0 means CEGT is
 better in the paper's direction (fewer collisions, less time below 4 s TTC, more reward). The
 rank-biserial correlation is on the same -1..1 scale for every metric, so panels compare at a
-glance; the mean differences in their own units are in readings.md. A filled marker is a
-one-sided Wilcoxon p < 0.05 (either way), a hollow one is not significant.
+glance; the mean differences in their own units are in readings.md. Circles compare CEGT with EGT
+under the same switches, diamonds with EGT imitating at CEGT's measured rate (the matched
+control). A filled marker is a one-sided Wilcoxon p < 0.05 (either way), a hollow one is not
+significant.
 """
 
 from __future__ import annotations
@@ -20,7 +22,9 @@ import pandas as pd
 from ..results import atomic_write
 from . import style
 
-CASE_STYLE = {"case1": ("o", "#0072B2", "Case 1"), "case2": ("s", "#E69F00", "Case 2")}
+CASE_COLORS = {"case1": ("#0072B2", "Case 1"), "case2": ("#E69F00", "Case 2")}
+AGAINST_MARKERS = {"egt": ("o", "against EGT"),
+                   "egt-matched": ("D", "against EGT at CEGT's imitation rate")}
 
 
 def _save(fig, path: Path, fmt: str) -> Path:
@@ -37,7 +41,7 @@ def readings_figure(table: pd.DataFrame, labels: dict[str, str]):
     metrics = list(labels)
     constants = list(dict.fromkeys(table.constants))
     readings = list(dict.fromkeys(table.reading))
-    fig = style.new_figure(3.1 * len(constants) + 1.6, 0.22 * len(readings) * len(metrics) + 2.4)
+    fig = style.new_figure(3.1 * len(constants) + 1.6, 0.25 * len(readings) * len(metrics) + 2.4)
     axes = np.atleast_2d(fig.subplots(len(metrics), len(constants), sharex=True, sharey=True,
                                       squeeze=False))
     y = np.arange(len(readings))[::-1]
@@ -45,9 +49,14 @@ def readings_figure(table: pd.DataFrame, labels: dict[str, str]):
         for j, k in enumerate(constants):
             ax = axes[i, j]
             ax.axvline(0.0, color="#888", linewidth=0.8)
-            for offset, (case, (marker, color, label)) in zip((0.17, -0.17), CASE_STYLE.items(),
-                                                            strict=True):
-                part = table[(table.metric == m) & (table.constants == k) & (table.case == case)]
+            styles = [(case, against) for against in AGAINST_MARKERS for case in CASE_COLORS]
+            offsets = np.linspace(0.3, -0.3, len(styles))
+            for offset, (case, against) in zip(offsets, styles, strict=True):
+                color, marker = CASE_COLORS[case][0], AGAINST_MARKERS[against][0]
+                part = table[(table.metric == m) & (table.constants == k) & (table.case == case)
+                             & (table.against == against)]
+                if part.empty:
+                    continue
                 part = part.set_index("reading").reindex(readings)
                 sign = -1.0 if (part.direction == "less").any() else 1.0
                 r = sign * part.rank_biserial.to_numpy(float)
@@ -56,13 +65,12 @@ def readings_figure(table: pd.DataFrame, labels: dict[str, str]):
                 lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
                 significant = (part.holds.fillna(False) | part.worse.fillna(False)).to_numpy(bool)
                 ax.errorbar(r, y + offset, xerr=[r - lo, hi - r], fmt="none", ecolor=color,
-                            elinewidth=1.0, capsize=0)
+                            elinewidth=0.9, capsize=0)
                 for filled in (True, False):
                     pick = significant == filled
-                    ax.scatter(r[pick], (y + offset)[pick], marker=marker, s=18,
+                    ax.scatter(r[pick], (y + offset)[pick], marker=marker, s=14,
                                facecolors=color if filled else "white", edgecolors=color,
-                               linewidths=1.0, zorder=3, label=label if filled or
-                               not significant.any() else None)
+                               linewidths=0.9, zorder=3)
             ax.set_xlim(-1.05, 1.05)
             ax.grid(axis="x", color="#eee", linewidth=0.6)
             if i == 0:
@@ -73,8 +81,10 @@ def readings_figure(table: pd.DataFrame, labels: dict[str, str]):
             if i == len(metrics) - 1:
                 ax.set_xlabel("rank-biserial r (> 0: CEGT better)", fontsize=8)
             ax.tick_params(labelsize=7)
-    handles = [axes[0, 0].scatter([], [], marker=mk, s=18, color=c, label=lab)
-               for mk, c, lab in CASE_STYLE.values()]
+    handles = [axes[0, 0].scatter([], [], marker=AGAINST_MARKERS[a][0], s=14,
+                                  color=CASE_COLORS[c][0],
+                                  label=f"{CASE_COLORS[c][1]}, {AGAINST_MARKERS[a][1]}")
+               for a in AGAINST_MARKERS for c in CASE_COLORS]
     fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=8, frameon=False)
     fig.suptitle("CEGT against EGT under each reading: paired effect, 95 % bootstrap CI "
                  "(filled: Wilcoxon p < 0.05)", fontsize=10)
