@@ -584,10 +584,10 @@ def run_calibration(out: Path, settings: Settings, budget: int, workers: int = 1
     history = sorted(search.history.values(), key=lambda r: r["index"])
     if settings.objective == "gaps":
         matched = matched_controls(out, history, settings, workers, scheduler, log)
-        summary["matched"] = matched.get(best["index"]) or matched_check(values, settings)
-        summary["beats_matched"] = {"beats_egt": len(matched),
-                                    "beats_matched": sum(map(beats_matched,
-                                                             matched.values()))}
+        summary["matched"] = matched[best["index"]]
+        won = [r["index"] for r in history if beats(r)]
+        summary["beats_matched"] = {"beats_egt": len(won), "beats_matched": [
+            i for i in won if beats_matched(matched[i])]}
     write_text(best_path, json.dumps(summary, indent=2, sort_keys=True) + "\n")
     for case in CASES:
         write_text(out / f"{case}-{preset_suffix(settings)}.toml",
@@ -681,11 +681,13 @@ def summary_markdown(summary: dict, history: list[dict], settings: Settings) -> 
         if "matched" in summary:
             lines += ["", matched_text(summary["matched"])]
             counts = summary["beats_matched"]
+            survivors = counts["beats_matched"]
             lines += ["", f"Of the {counts['beats_egt']} evaluations where CEGT beats EGT, CEGT "
                       f"also beats the matched control (EGT imitating at CEGT's measured rate, "
-                      f"same test) in {counts['beats_matched']}: where it does not, the gap "
-                      "came from how often each policy imitates, not from the causal "
-                      "information."]
+                      f"same test) in {len(survivors)}"
+                      + (f" (evaluations {', '.join(map(str, survivors))})" if survivors else "")
+                      + ": where it does not, the gap came from how often each policy imitates, "
+                      "not from the causal information."]
     return "\n".join(lines) + "\n"
 
 
@@ -742,8 +744,7 @@ def matched_controls(out: Path, history: list[dict], settings: Settings, workers
     space = settings.space
     map_tasks(matched_check, [(tuple(r[d.key] for d in space), settings) for r in todo],
               workers, scheduler, on_done=done)
-    return {r["index"]: stored[r["index"]] for r in wanted if beats(r)} | \
-        {best["index"]: stored[best["index"]]}
+    return {r["index"]: stored[r["index"]] for r in wanted}
 
 
 def beats_matched(matched: dict) -> bool:

@@ -77,7 +77,7 @@ class Constants:
 
 
 CONSTANTS = (
-    Constants("default", ("case1", "case2"), "the defaults (SPEC.md's choices)"),
+    Constants("default", ("case1", "case2"), "the defaults (the engine's documented choices)"),
     Constants("literal", ("case1-literal", "case2-literal"), "every equation as written"),
     Constants("calibrated", ("case1-calibrated", "case2-calibrated"),
               "the constants `cegt calibrate` found"),
