@@ -81,6 +81,9 @@ CONSTANTS = (
     Constants("literal", ("case1-literal", "case2-literal"), "every equation as written"),
     Constants("calibrated", ("case1-calibrated", "case2-calibrated"),
               "the constants `cegt calibrate` found"),
+    Constants("r2", ("case1-r2", "case2-r2"),
+              "the region where R2 makes CEGT beat EGT (R2 already on, a small causal mask, a "
+              "steep sigmoid; found by `cegt calibrate --objective gaps`)"),
 )
 CASE_LABELS = ("case1", "case2")
 
