@@ -185,30 +185,25 @@ def make_study(runs: int = 100, seed: int = 0, quick: bool = False, readings: st
     named in `missing` (and in every output). `quick`: QUICK_RUNS runs of QUICK_DURATION s."""
     from ..scenarios import PRESETS
 
-    chosen_r = _pick(readings, READINGS, "readings")
-    chosen_k = _pick(constants, CONSTANTS, "constants")
-    missing = []
-    kept_k = []
-    for k in chosen_k:
-        if all(c in PRESETS for c in k.cases):
-            kept_k.append(k)
-        else:
-            missing.append(f"constants {k.name} (no presets {' and '.join(k.cases)})")
-    if not kept_k:
-        raise ConfigError("--constants: none of the requested presets exists in this version: "
-                          + "; ".join(missing))
-    kept_r = []
-    for r in chosen_r:
-        if all(available(r, c) for k in kept_k for c in k.cases):
-            kept_r.append(r)
-        else:
-            missing.append(f"reading {r.name} (a switch of {', '.join(r.sets)} is missing)")
-    if not kept_r:
-        raise ConfigError("--readings: none of the requested readings exists in this version: "
-                          + "; ".join(missing))
+    missing: list[str] = []
+
+    def keep(items, ok, note, what):
+        kept = [i for i in items if ok(i)]
+        missing.extend(note(i) for i in items if not ok(i))
+        if not kept:
+            raise ConfigError(f"--{what}: none of the requested {what} exists in this version: "
+                              + "; ".join(missing))
+        return tuple(kept)
+    kept_k = keep(_pick(constants, CONSTANTS, "constants"),
+                  lambda k: all(c in PRESETS for c in k.cases),
+                  lambda k: f"constants {k.name} (no presets {' and '.join(k.cases)})", "constants")
+    kept_r = keep(_pick(readings, READINGS, "readings"),
+                  lambda r: all(available(r, c) for k in kept_k for c in k.cases),
+                  lambda r: f"reading {r.name} (a switch of {', '.join(r.sets)} is missing)",
+                  "readings")
     if quick:
         runs, duration = min(runs, QUICK_RUNS), QUICK_DURATION if duration is None else duration
-    study = Study(tuple(kept_r), tuple(kept_k), runs, seed, duration, tuple(missing))
+    study = Study(kept_r, kept_k, runs, seed, duration, tuple(missing))
     check_configs(study.experiments(), seed)
     return study
 
