@@ -1,12 +1,20 @@
-"""`cegt bench`: vehicle-steps per second and peak memory of the engine, with two references.
+"""`cegt bench`: vehicle-steps per second and peak memory of the engine, beside its references.
 
 Each case runs in a fresh subprocess, so its peak resident memory is its own; the time is the
 median over repetitions of the simulation alone (start-up, compilation and tables excluded; each
 repetition's time is listed too: the first of a process pays for fresh memory, later ones reuse
 the storage a released batch leaves, as a long study does, simulate.reusable_empty). The
 references, measured in the same invocation: the literal per-vehicle implementation of the tests
-(`tests/reference.py`, when the source tree is present) and SUMO's own Krauss model driving the
-same road and vehicle count through libsumo (when the extra `cegt[sumo]` is installed).
+(`tests/reference.py`, when the source tree is present), SUMO's own Krauss model driving the
+same road and vehicle count through libsumo (when the extra `cegt[sumo]` is installed), and
+`limit`, the bare 41-trial speed choice in one compiled loop (`cegt.bench_limit`): the ceiling of
+the rule on this machine. Beside the built-in drivers: `mixed` (30 % CEGT among IDM, the
+`[drivers]` section) and `external`, the example outside driver `examples/slow_follower.py` (when
+the source tree is present).
+
+After the cases, `ratios` computes the targets of the engine issue from the rows of the same
+invocation (absolute figures drift with the host's load; ratios measured together much less), one
+JSON line each with its target and whether it is met.
 """
 
 from __future__ import annotations
@@ -18,12 +26,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 POLICIES = ("cegt", "egt", "nash", "stackelberg", "idm")
+EXTERNAL = "examples.slow_follower:SlowFollower"  # the example outside driver of the source tree
+MIXED = ("drivers.share=0.3", "drivers.background=idm")  # 30 % CEGT among IDM
 
 
 @dataclass(frozen=True)
 class Case:
     case: str  # case1 | highway
-    policy: str  # a policy, "reference" or "sumo-krauss"
+    policy: str  # a policy, "reference", "sumo-krauss", "limit", "mixed" or "external"
     vehicles: int
     runs: int
     steps: int
@@ -31,9 +41,10 @@ class Case:
     recording: str = "memory"  # memory: every step kept in memory; streamed: to Parquet on disk
 
     def overrides(self) -> list[str]:
+        mix = list(MIXED) if self.policy == "mixed" else []
         if self.case == "highway":
-            return [f"vehicles.n_vehicles={self.vehicles}", "road.n_lanes=3"]
-        return []
+            return [f"vehicles.n_vehicles={self.vehicles}", "road.n_lanes=3", *mix]
+        return mix
 
 
 def cases(quick: bool = False) -> list[Case]:
@@ -42,30 +53,50 @@ def cases(quick: bool = False) -> list[Case]:
     reps = 1 if quick else 5
     runs = 200 if quick else 1000
     sizes = (100, 1000) if quick else (100, 1000, 10000)
-    out = [Case("case1", p, 4, runs, 100, reps) for p in POLICIES]
+    out = [Case("case1", p, 4, runs, 100, reps) for p in (*POLICIES, "limit")]
     out.append(Case("case1", "reference", 4, 2 if quick else 5, 100, 1))
     for n in sizes:
         for p in POLICIES:
             out.append(Case("highway", p, n, 1, 100, reps))
+        if n == 1000:  # the mix and the outside driver beside the pure runs of the same road
+            out += [Case("highway", "mixed", n, 1, 100, reps),
+                    Case("highway", "external", n, 1, 100, reps)]
         out.append(Case("highway", "sumo-krauss", n, 1, 100, reps))
     # The memory target: 10,000 vehicles for 1,000 steps, every step streamed to Parquet.
     out.append(Case("highway", "cegt", 10000, 1, 100 if quick else 1000, 1, "streamed"))
     return out
 
 
-def _reference_module():
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "tests" / "reference.py"
-        if candidate.is_file():
-            import importlib.util
-
-            spec = importlib.util.spec_from_file_location("cegt_reference", candidate)
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[spec.name] = module  # its dataclasses look their module up
-            spec.loader.exec_module(module)
-            return module
+def _source_file(relative: str) -> Path | None:
+    """`relative` in the source tree this module was loaded from, or None (an installed copy)."""
+    for parent in Path(__file__).resolve().parents:
+        if (parent / relative).is_file():
+            return parent / relative
     return None
+
+
+def _reference_module():
+    candidate = _source_file("tests/reference.py")
+    if candidate is not None:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("cegt_reference", candidate)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # its dataclasses look their module up
+        spec.loader.exec_module(module)
+        return module
+    return None
+
+
+def _external_driver() -> str | None:
+    """The example outside driver's name, with the source tree on sys.path; None without it."""
+    example = _source_file("examples/slow_follower.py")
+    if example is None:
+        return None
+    root = str(example.parent.parent)
+    if root not in sys.path:
+        sys.path.insert(0, root)
+    return EXTERNAL
 
 
 def measure(case: Case) -> dict:
@@ -80,16 +111,39 @@ def measure(case: Case) -> dict:
     from .policies import make_policy
     from .simulate import simulate_batch
 
+    def missing(note: str) -> dict:
+        return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None, "note": note}
+
     policy = case.policy if case.policy in POLICIES else "cegt"
+    note = ""
+    if case.policy == "external":
+        policy = _external_driver()
+        if policy is None:
+            return missing("examples/slow_follower.py not found (installed without the source "
+                           "tree)")
+        note = f"outside driver {policy} (numpy, one call per step), every vehicle"
+    elif case.policy == "mixed":
+        note = "30 % cegt among idm (" + ", ".join(MIXED) + ")"
     config = resolve_config(case.case, policy, case.runs, 0, case.steps * 0.1, case.overrides())
     runs = np.arange(case.runs)
     times = []
-    note = ""
-    if case.policy == "reference":
+    if case.policy == "limit":
+        from . import bench_limit
+        from .state import initial_state
+
+        if not bench_limit.available():
+            return missing("numba not installed")
+        state = initial_state(config, 0, runs)
+        bench_limit.run(config, state.x[:1], state.v[:1], 2)  # compile and warm up
+        for _ in range(case.repetitions):
+            start = time.perf_counter()
+            bench_limit.run(config, state.x, state.v, config.n_steps)
+            times.append(time.perf_counter() - start)
+        note = ("bare 41-trial choice, eq. 11-12 terms only, no recording (cegt.bench_limit)")
+    elif case.policy == "reference":
         ref = _reference_module()
         if ref is None:
-            return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None,
-                    "note": "tests/reference.py not found (installed without the source tree)"}
+            return missing("tests/reference.py not found (installed without the source tree)")
         start = time.perf_counter()
         for r in runs:
             ref.simulate_run(config, "cegt", 0, int(r))
@@ -98,8 +152,7 @@ def measure(case: Case) -> dict:
         from . import sumo
 
         if not sumo.available():
-            return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None,
-                    "note": "SUMO extra not installed: pip install 'cegt[sumo]'"}
+            return missing("SUMO extra not installed: pip install 'cegt[sumo]'")
         from .sumo import bridge
 
         krauss = bridge.krauss_seconds
@@ -135,8 +188,48 @@ def measure(case: Case) -> dict:
             **({"note": note} if note else {})}
 
 
+# The targets of the engine issue as (name, numerator, denominators, target): each side a
+# (case, policy, vehicles) of the rows; with several denominators the slowest is taken (the mix
+# against the slower of its two pure runs). The ratio must be >= the target.
+TARGETS = (
+    ("nash/cegt", ("case1", "nash", 4), (("case1", "cegt", 4),), 1 / 5),
+    ("stackelberg/cegt", ("case1", "stackelberg", 4), (("case1", "cegt", 4),), 1 / 5),
+    ("idm/cegt", ("case1", "idm", 4), (("case1", "cegt", 4),), 1.0),
+    ("idm/cegt", ("highway", "idm", 1000), (("highway", "cegt", 1000),), 1.0),
+    ("idm/sumo-krauss", ("highway", "idm", 1000), (("highway", "sumo-krauss", 1000),), 10.0),
+    ("stackelberg/sumo-krauss", ("highway", "stackelberg", 10000),
+     (("highway", "sumo-krauss", 10000),), 1.0),
+    ("external/sumo-krauss", ("highway", "external", 1000), (("highway", "sumo-krauss", 1000),),
+     2.0),
+    ("mixed/slower pure", ("highway", "mixed", 1000),
+     (("highway", "cegt", 1000), ("highway", "idm", 1000)), 1 / 1.5),
+    ("cegt/limit", ("case1", "cegt", 4), (("case1", "limit", 4),), 0.6),
+)
+
+
+def ratios(rows: list[dict]) -> list[dict]:
+    """The issue's ratios of vehicle-steps/s from the rows of one invocation (TARGETS), one dict
+    each: value None (and met None) when a row is missing or was not measured."""
+    speed = {(r["case"], r["policy"], r["vehicles"]): r.get("vehicle_steps_per_s")
+             for r in rows if r.get("recording", "memory") == "memory"}
+    out = []
+    for name, top, bottoms, target in TARGETS:
+        where = f"{top[0]}, {top[2]} vehicles"
+        mine, theirs = speed.get(top), [speed.get(b) for b in bottoms]
+        row = {"ratio": name, "where": where, "value": None, "target": f">= {target:.3g}",
+               "met": None}
+        if mine is not None and all(t is not None for t in theirs):
+            slowest = min(theirs)
+            row.update(value=round(mine / slowest, 4), met=mine / slowest >= target)
+            if len(bottoms) > 1:
+                row["slower"] = bottoms[theirs.index(slowest)][1]
+        out.append(row)
+    return out
+
+
 def run(quick: bool = False, json_path: str | None = None, echo=print) -> list[dict]:
-    """Every case in its own subprocess; one JSON line per case, echoed as it finishes."""
+    """Every case in its own subprocess; one JSON line per case, echoed as it finishes, then one
+    line per ratio of the issue's targets (`ratios`), also appended to the JSON file."""
     lines = []
     for case in cases(quick):
         code = ("import json,sys; from cegt.bench import Case, measure; "
@@ -149,6 +242,10 @@ def run(quick: bool = False, json_path: str | None = None, echo=print) -> list[d
             row = json.loads(proc.stdout.strip().splitlines()[-1])
         lines.append(row)
         echo(json.dumps(row))
+    summary = ratios(lines)
+    for ratio in summary:
+        echo(json.dumps(ratio))
+    lines += summary
     if json_path:
         from .results import write_text
 
