@@ -64,8 +64,9 @@ def _parser() -> argparse.ArgumentParser:
     so.add_argument("--scenario", default="case1",
                     help="preset (case1, case2, case1-paper, case2-paper, highway) or PATH.toml")
     so.add_argument("--policy", default="cegt",
-                    help="policy or comma list: the engine's (cegt,egt,nash,stackelberg,idm) or "
-                         "SUMO's own drivers (sumo-krauss, sumo-idm); default cegt")
+                    help="policy or comma list: the engine's (cegt,egt,nash,stackelberg,idm, "
+                         "package.module:Factory or an entry point, docs/policies.md) or SUMO's "
+                         "own drivers (sumo-krauss, sumo-idm); default cegt")
     so.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs (default 10)")
     so.add_argument("--seed", type=int, default=None, help="seed (default 0)")
     so.add_argument("--duration", type=float, default=None, help="simulated seconds (default 10)")
@@ -110,7 +111,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="field to sweep, e.g. rewards.safety_base=-300:300:7 or "
                          "causal.cm=0.01:1:5:log (STEPS default 5); twice for a two-parameter grid")
     se.add_argument("--policy", default="cegt,egt,nash,stackelberg",
-                    help="policies, comma list (default cegt,egt,nash,stackelberg)")
+                    help="policies, comma list, built-in or your own (docs/policies.md) "
+                         "(default cegt,egt,nash,stackelberg)")
     se.add_argument("--scenario", default="case1,case2",
                     help="scenarios, comma list of presets or PATH.toml (default case1,case2)")
     se.add_argument("--runs", type=int, default=100, help="runs per point (default 100)")
@@ -143,7 +145,8 @@ def _parser() -> argparse.ArgumentParser:
                         "collisions per vehicle-km and TTC per density and policy, and the "
                         "fundamental diagram")
     de.add_argument("--policy", default="cegt,egt,nash,stackelberg,idm",
-                    help="policies, comma list (default all five)")
+                    help="policies, comma list, built-in or your own (docs/policies.md) "
+                         "(default all five)")
     de.add_argument("--densities", required=True, metavar="LOW:HIGH:STEP|K1,K2,...",
                     help="densities in veh/km/lane, e.g. 10:80:10 (HIGH included) or 10,25,40")
     de.add_argument("--lanes", type=int, default=3, help="lanes of the ring (default 3)")
@@ -255,7 +258,6 @@ def cmd_sumo(args) -> int:
 
     from . import sumo
     from .api import resolve_config
-    from .config import POLICY_NAMES
 
     _check_run_args(args)
     if not args.ssm_range > 0:
@@ -265,13 +267,12 @@ def cmd_sumo(args) -> int:
         raise UsageError(f"--policy {args.policy!r}: name at least one policy")
     if not sumo.available():
         raise UsageError(f"SUMO is not installed; install the extra: {sumo.INSTALL_HINT}")
-    from .sumo.bridge import Options, policy_names, simulate_sumo
+    from .sumo.bridge import Options, check_policy, simulate_sumo
+    from .sumo.network import DRIVERS
 
-    allowed = policy_names()
     for name in names:
-        if name not in allowed:
-            raise UsageError(f"--policy {name}: unknown; allowed: {', '.join(allowed)}")
-    engine = tuple(n for n in names if n in POLICY_NAMES)
+        check_policy(name, what=f"--policy {name}")
+    engine = tuple(n for n in names if n not in DRIVERS)
     config = resolve_config(args.scenario, engine or None, args.runs, args.seed, args.duration,
                             args.overrides)
     out = check_out_dir(args.out)

@@ -32,8 +32,9 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from ..config import Config, ConfigError, validate
+from ..config import ENTRY_POINT_GROUP, Config, ConfigError, driver_problem, entry_point_names, validate
 from ..policies import REGISTRY, Decision, DecisionKind, Observation, Policy, make_policy
+from ..policies.registry import resolve as resolve_driver
 from ..random import Draws
 from ..results import TABLES, Results, concat, tables, version, write_manifest, write_text
 from ..simulate import advance_lane_changes, lateral, simulate_batch
@@ -49,8 +50,30 @@ KEEP_ROUTE_EXACT = 2  # moveToXY: place the front bumper exactly at (x, y), late
 
 
 def policy_names() -> tuple[str, ...]:
-    """Every policy the bridge can run: the registered engine policies, then SUMO's drivers."""
+    """The policies the bridge names: the built-in engine drivers, then SUMO's drivers (it also
+    runs outside drivers, `check_policy`)."""
     return tuple(REGISTRY) + DRIVERS
+
+
+def check_policy(name: str, what: str | None = None) -> None:
+    """ConfigError unless the bridge can run `name` (`what` names it, default "policy 'name'"):
+    one of SUMO's drivers, or any engine driver: a built-in, `package.module:Factory` or an entry
+    point of group cegt.policies, loaded now (`registry.resolve`), so that a broken one is its
+    one-line DriverError before SUMO starts."""
+    if name in DRIVERS:
+        return
+    if driver_problem(name) is not None:
+        installed = ", ".join(entry_point_names()) or "none installed"
+        raise ConfigError(f"{what or f'policy {name!r}'}: unknown; allowed: "
+                          f"{', '.join(policy_names())}, package.module:Factory or an entry point "
+                          f"of group {ENTRY_POINT_GROUP} ({installed})")
+    resolve_driver(name)
+
+
+def folder_name(name: str) -> str:
+    """The folder of a policy's SUMO files: its name, with the ':' of `package.module:Factory`
+    as '-' (SUMO's tools read 'a:b' in a path as host:port)."""
+    return name.replace(":", "-")
 
 
 def load_libsumo():
@@ -555,10 +578,8 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
     """
     _check(config)
     names = tuple(policies)
-    allowed = policy_names()
     for name in names:
-        if name not in allowed:
-            raise ConfigError(f"policy {name!r}: unknown; allowed: {', '.join(allowed)}")
+        check_policy(name)
     if len(set(names)) != len(names):
         raise ConfigError(f"policy list {','.join(names)}: a policy is named twice")
     ls, home = load_libsumo()
@@ -578,7 +599,7 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
         # simulation: each run gets its own simulation so that it depends on its run index only.
         step = 1 if policy is None else size
         chunks = [ids[s:s + step] for s in range(0, len(ids), step)]
-        base = files / name
+        base = files / folder_name(name)
         if base.exists():
             shutil.rmtree(base)
         timing, commands = Timing(), []
@@ -604,7 +625,8 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
     results.save(out)
     if files.resolve().is_relative_to(out.resolve()):  # SUMO's files are part of the folder
         sumo_files = [str((files / "bridge.json").relative_to(out))] + [
-            str(p.relative_to(out)) for name in names for p in sorted((files / name).rglob("*"))
+            str(p.relative_to(out)) for name in names
+            for p in sorted((files / folder_name(name)).rglob("*"))
             if p.is_file()]
         write_manifest(out, ["config.toml"] + [f"{t}.parquet" for t in TABLES] + sumo_files)
     return SumoRun(results=results, report=report)
