@@ -36,7 +36,8 @@ import numpy as np
 import pandas as pd
 
 from ..api import simulate
-from ..config import POLICY_NAMES, ConfigError, parse_override, ring_length
+from ..config import ConfigError, driver_problem, parse_override, ring_length
+from ..policies.registry import resolve as resolve_driver
 from ..results import Results, load_results, version, write_text
 from .paper import Experiment, check_configs, pending, run_points
 from .reproduction import bootstrap_ci
@@ -127,16 +128,18 @@ def make_study(densities: str, policies: str, lanes: int, runs: int, seed: int =
                duration: float | None = None, overrides: list[str] = ()) -> Study:
     """Parse and validate a study; every density's configuration is checked before anything runs.
 
-    ConfigError (one line) for a malformed density list, an unknown policy, a field the study sets
-    itself, or a density the vehicles cannot hold.
+    ConfigError (one line) for a malformed density list, an unknown or broken driver
+    (registry.resolve), a field the study sets itself, or a density the vehicles cannot hold.
     """
     ks = parse_densities(densities)
     pols = tuple(p.strip() for p in policies.split(",") if p.strip())
     if not pols:
         raise ConfigError(f"--policy {policies!r}: name at least one policy")
-    for name in pols:
-        if name not in POLICY_NAMES:
-            raise ConfigError(f"--policy {name}: unknown; allowed: {', '.join(POLICY_NAMES)}")
+    for name in pols:  # a built-in or a driver of one's own (docs/policies.md)
+        problem = driver_problem(name)
+        if problem is not None:
+            raise ConfigError(f"--policy {name}: {problem}")
+        resolve_driver(name)  # loaded now: a broken one is its one-line DriverError
     if len(set(pols)) != len(pols):
         raise ConfigError(f"--policy {policies}: a policy is named twice")
     n_vehicles = PER_LANE * lanes
