@@ -189,8 +189,6 @@ def _has_field(key: str) -> bool:
 
 def gaps_space() -> tuple:
     """SPACE with beta up to 50 (R1), EGT's imitation rate (R4) and the readings' switches."""
-    import dataclasses
-
     dims: list = [replace(d, high=50.0, why="sigmoid steepness (eq. 17), R1")
                   if d.key == "causal.beta" else d for d in SPACE]
     dims.append(Dim("evolution.p_imitation", 0.05, 0.95, why="R4: EGT's fixed imitation rate"))

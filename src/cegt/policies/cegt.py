@@ -14,8 +14,8 @@ import numpy as np
 
 from .. import causal, kernels
 from ..config import Config
-from ..random import Draws, Purpose
 from ..dynamics import contact_distance
+from ..random import Draws, Purpose
 from ..rewards import look_ahead, speed_ratio, trial_terms
 from ..road import gather, period_of, wrap
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
