@@ -160,7 +160,7 @@ def test_config_is_read_as_data_only(tmp_path):
     # A driver named as code (docs/policies.md) is text until a simulation loads it: reading
     # the file imports nothing.
     (tmp_path / "sneaky_driver.py").write_text("open('pwned', 'w').close()\nclass D: pass\n")
-    path.write_text('[run]\npolicies = ["sneaky_driver:D"]\n')
+    path.write_text('[scenario]\nname = "case1"\n[run]\npolicies = ["sneaky_driver:D"]\n')
     import sys
     sys.path.insert(0, str(tmp_path))
     try:
@@ -169,7 +169,7 @@ def test_config_is_read_as_data_only(tmp_path):
         assert not Path("pwned").exists()
     finally:
         sys.path.remove(str(tmp_path))
-    path.write_text('[run]\npolicies = ["__import__(\'os\')"]\n')
+    path.write_text('[scenario]\nname = "case1"\n[run]\npolicies = ["__import__(\'os\')"]\n')
     with pytest.raises(cegt.ConfigError, match="run.policies"):
         cegt.scenarios.resolve(str(path))
 

@@ -214,7 +214,8 @@ def test_converged_runs_are_equilibria_in_a_batch():
     # Each run is solved on its own: solving a run alone gives the same profile.
     for run in (0, 7):
         alone = nash.solve(dataclasses.replace(obs, **{
-            f.name: getattr(obs, f.name)[run:run + 1] for f in dataclasses.fields(obs)}), config)
+            f.name: getattr(obs, f.name)[run:run + 1] for f in dataclasses.fields(obs)
+            if getattr(obs, f.name) is not None}), config)
         np.testing.assert_array_equal(alone.speed[0], eq.speed[run])
 
 
