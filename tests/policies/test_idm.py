@@ -270,4 +270,5 @@ def test_integral_exponent_is_repeated_squaring():
     assert np.array_equal(four, (x * x) * (x * x))
     assert np.max(np.abs(four - x ** 4.0) / np.spacing(x ** 4.0)) <= 2.0
     assert np.array_equal(idm.power(x, 1.0), x) and np.array_equal(idm.power(x, 0.0), np.ones_like(x))
-    assert np.array_equal(idm.power(x, 2.5), x ** 2.5)  # not integral: numpy's power
+    # Not integral: the C library's pow, within an ulp of numpy's (which may be SVML's).
+    assert np.max(np.abs(idm.power(x, 2.5) - x ** 2.5) / np.spacing(x ** 2.5)) <= 1.0

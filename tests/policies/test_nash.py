@@ -117,10 +117,10 @@ def test_profile_is_an_equilibrium(x, v):
     assert eq.converged.all()
     assert is_equilibrium(list(eq.speed[0]), obs, config)
     assert eq.max_gain[0] <= TOL
-    # The solver's own payoffs agree with the reference at the profile found.
-    trials, feasible = nash.trial_grid(obs, config)
-    u = nash.payoffs(obs, config, trials, feasible, eq.speed)
-    own = np.take_along_axis(u, eq.choice[..., None], -1)[0, :, 0]
+    # The solver's own payoff function agrees with the reference at the profile found.
+    speed, c = eq.speed[0], nash.payoff_constants(config)
+    own = [nash._payoff(obs.gap[0, i], speed[obs.leader[0, i]] if obs.leader[0, i] >= 0 else 0.0,
+                        speed[i], speed.sum() / len(x), 1.0, 1.0, c) for i in range(len(x))]
     ref = [payoff(i, list(eq.speed[0]), obs, config) for i in range(len(x))]
     np.testing.assert_allclose(own, ref, rtol=1e-12, atol=1e-12)
 

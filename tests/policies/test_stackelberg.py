@@ -110,18 +110,18 @@ def test_rear_vehicle_best_responds_to_its_leaders_choice(x, v):
     config = Config()
     obs = make_obs(x, v, style=0.3)
     game = st.solve_pairs(obs, config)
-    target = st.follower_response(obs, config, game)
     rear = int(np.nonzero(obs.follower[0] < 0)[0][0])
     j = int(obs.leader[0, rear])
     planned = np.where(game.has_pair[0], game.leader_speed[0], obs.v[0])
+    np.testing.assert_array_equal(game.target[0][game.has_pair[0]], planned[game.has_pair[0]])
     best = -np.inf
     for s in grid(obs.v[0, rear], config):
         speeds = list(planned)
         speeds[rear] = s
         best = max(best, payoff(obs.gap[0, rear], planned[j], s, speeds, config))
     speeds = list(planned)
-    speeds[rear] = target[0, rear]
-    assert payoff(obs.gap[0, rear], planned[j], target[0, rear], speeds, config) >= best - TOL
+    speeds[rear] = game.target[0, rear]
+    assert payoff(obs.gap[0, rear], planned[j], game.target[0, rear], speeds, config) >= best - TOL
 
 
 def test_assumed_style():
@@ -183,22 +183,10 @@ def test_simulation_runs_with_style_errors():
     assert results.config.stackelberg.style_error == 0.3
 
 
-def test_chunked_solution_is_the_same(monkeypatch):
-    rng = np.random.default_rng(5)
-    x = np.cumsum(5 + rng.uniform(3, 25, (7, 5)), axis=1)
-    v = rng.uniform(0, 30, (7, 5))
-    obs = make_obs(x, v, lane=rng.integers(0, 2, (7, 5)), style=rng.normal(0, 0.3, 7))
-    policy = make_policy("stackelberg", Config())
-    whole = policy.decide(obs, Draws(0, np.arange(7), 5, 1))
-    monkeypatch.setattr(st, "CHUNK_ELEMENTS", 2 * 5 * 41 * 41)  # two runs a chunk
-    chunked = policy.decide(obs, Draws(0, np.arange(7), 5, 1))
-    np.testing.assert_array_equal(whole.target_speed, chunked.target_speed)
-    np.testing.assert_array_equal(whole.kind, chunked.kind)
-
-
-def test_follower_tensor_matches_the_cell_by_cell_formula():
-    """The lattice evaluation of the follower's payoffs equals the direct one, lane changers
-    (who may follow a vehicle of their other lane) and stopped runs included."""
+def test_lattice_evaluation_matches_the_cell_by_cell_formula():
+    """The lattice evaluation of the follower's payoffs gives the reactions and leader payoffs
+    of the direct one, lane changers (who may follow a vehicle of their other lane) and stopped
+    runs included."""
     rng = np.random.default_rng(6)
     b, n = 12, 6
     lane = rng.integers(0, 2, (b, n))
@@ -209,21 +197,10 @@ def test_follower_tensor_matches_the_cell_by_cell_formula():
     obs = make_obs(x, v, lane=lane, target=target, style=rng.normal(0, 0.3, b))
     config = Config()
     game = st.solve_pairs(obs, config)
-    trials, feasible = st.trial_grid(obs, config)
-    f = np.maximum(obs.follower, 0)
-    fol_t = np.take_along_axis(trials, f[..., None], 1)
-    fol_ok = np.take_along_axis(feasible, f[..., None], 1)
-    v_f = gather(obs.v, obs.follower, fill=0.0)
-    rest = obs.v.sum(1, keepdims=True) - obs.v - v_f
-    follows_me = gather(obs.leader, obs.follower, fill=-1) == np.arange(n)
-    lead = trials[..., :, None]
-    seen = np.where(follows_me[..., None, None], lead,
-                    gather(obs.v_leader, obs.follower, fill=0.0)[..., None, None])
-    w_s, w_e = st.assumed_style(obs.style)
-    direct = st.follower_payoffs_direct(
-        config, gather(obs.gap, obs.follower, fill=np.inf)[..., None, None], seen,
-        fol_t[..., None, :], (rest[..., None, None] + lead + fol_t[..., None, :]) / n,
-        w_s[:, None, None, None], w_e[:, None, None, None], fol_ok[..., None, :])
+    direct = st.solve_pairs(obs, config, direct=True)
     pairs = obs.follower >= 0
-    assert (pairs & ~follows_me).any()
-    np.testing.assert_allclose(game.u_follower[pairs], direct[pairs], rtol=1e-12, atol=1e-9)
+    follows_me = gather(obs.leader, obs.follower, fill=-1) == np.arange(n)
+    assert (pairs & ~follows_me).any() and (pairs & follows_me).any()
+    np.testing.assert_array_equal(game.reaction[pairs], direct.reaction[pairs])
+    np.testing.assert_allclose(game.u_leader[pairs], direct.u_leader[pairs], rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(game.target, direct.target)

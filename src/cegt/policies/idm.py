@@ -6,32 +6,84 @@ of Treiber and Kesting, "Traffic Flow Dynamics", 2013, ch. 11); lane changes of 
 intend one (`desired_lane != lane`) follow MOBIL (Kesting, Treiber and Helbing 2007, Transp. Res.
 Rec. 1999, 86-94): the safety criterion and the incentive criterion with politeness p, the
 lane-changer's intention entering as a bias a_bias toward its desired lane. Parameters are
-`config.idm` and `config.mobil` (docs/baselines.md). Every function is a pure array function;
-shapes broadcast.
+`config.idm` and `config.mobil` (docs/baselines.md).
+
+Each equation is one compiled scalar function (`_power`, `_desired_gap`, `_acceleration`,
+`_mobil_incentive`, `_mobil_decision`, through `kernels._jit`); `_decide` and `_mobil` loop over
+runs and vehicles inside compiled code. They perform numpy's operations in numpy's order, so the
+results are those of the former vectorised policy bit for bit. The public array functions
+(`acceleration`, `desired_gap`, `power`, `mobil_incentive`, ...) apply the same compiled
+functions element by element, for analysis and tests; there is no numpy twin.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from .. import kernels
 from ..config import IDM as IDMParams
 from ..config import Config, Mobil
 from ..random import Draws
-from ..road import gather, lane_neighbours, period_of, spacing
+from ..road import wrap
 from .base import Decision, DecisionKind, Observation, register
 
 CONTACT_GAP = 1e-3  # m: gaps s <= 0 (contact) are evaluated at this gap, a finite maximal braking
 
 
-def power(x: np.ndarray, exponent: float) -> np.ndarray:
-    """x ** exponent; an integral exponent (IDM's delta = 4) by repeated squaring, IEEE products
-    that are the same on every machine (numpy's power is SVML's or libm's by instruction set)."""
+class IDMConstants(NamedTuple):
+    """The constants of `_acceleration` (config.idm), by name."""
+
+    desired_speed: float  # m/s, v0
+    delta: float  # acceleration exponent
+    delta_int: int  # delta as an integer in [0, 64] (repeated squaring), else -1 (pow)
+    time_headway: float  # s, T
+    min_gap: float  # m, s0
+    max_acceleration: float  # m/s^2, a
+    root: float  # m/s^2, 2 sqrt(a b), b the comfortable braking
+
+
+class MobilConstants(NamedTuple):
+    """The constants of `_mobil_incentive` and `_mobil_decision` (config.mobil), by name."""
+
+    politeness: float  # p
+    threshold: float  # m/s^2, a_th
+    safe_braking: float  # m/s^2, b_safe
+    bias: float  # m/s^2, a_bias
+
+
+def _integral(exponent: float) -> int:
     k = float(exponent)
-    if not (k.is_integer() and 0 <= k <= 64):
-        return np.asarray(x) ** exponent
-    result, base, k = np.ones_like(np.asarray(x, dtype=float)), np.asarray(x, dtype=float), int(k)
+    return int(k) if k.is_integer() and 0 <= k <= 64 else -1
+
+
+def idm_constants(p: IDMParams) -> IDMConstants:
+    return IDMConstants(float(p.desired_speed), float(p.delta), _integral(p.delta),
+                        float(p.time_headway), float(p.min_gap), float(p.max_acceleration),
+                        float(2.0 * np.sqrt(p.max_acceleration * p.comfortable_braking)))
+
+
+def mobil_constants(p: Mobil) -> MobilConstants:
+    return MobilConstants(float(p.politeness), float(p.threshold), float(p.safe_braking),
+                          float(p.bias))
+
+
+def _maximum_py(a, b):
+    """numpy's maximum of two floats: a NaN in either gives NaN."""
+    return a if (a >= b or a != a) else b
+
+
+_maximum = kernels._jit(_maximum_py, _nrt=False)
+
+
+def _power_py(x, k, exponent):
+    """x ** exponent; an integral exponent k >= 0 (IDM's delta = 4) by repeated squaring, IEEE
+    products that are the same on every machine; k = -1: the C library's pow."""
+    if k < 0:
+        return x ** exponent
+    result, base = 1.0, x
     while k:
         if k & 1:
             result = result * base
@@ -40,29 +92,88 @@ def power(x: np.ndarray, exponent: float) -> np.ndarray:
     return result
 
 
-def desired_gap(v: np.ndarray, dv: np.ndarray, p: IDMParams) -> np.ndarray:
+_power = kernels._jit(_power_py, _nrt=False)
+
+
+def _desired_gap_py(v, dv, c):
     """s*(v, dv) = s0 + max(0, v T + v dv / (2 sqrt(a b))) in m (Treiber 2000 with s1 = 0).
 
     dv = v - v_leader is the approach rate (m/s); the max keeps s* >= s0 when the leader pulls away
     fast (Treiber and Kesting 2013, ch. 11).
     """
-    return p.min_gap + np.maximum(0.0, v * p.time_headway + v * dv / (
-        2.0 * np.sqrt(p.max_acceleration * p.comfortable_braking)))
+    return c.min_gap + _maximum(0.0, v * c.time_headway + v * dv / c.root)
 
 
-def acceleration(v: np.ndarray, gap: np.ndarray, v_leader: np.ndarray, p: IDMParams) -> np.ndarray:
+_desired_gap = kernels._jit(_desired_gap_py, _nrt=False)
+
+
+def _acceleration_py(v, gap, v_leader, c):
     """a = a_max [1 - (v / v0)^delta - (s*(v, v - v_l) / s)^2] in m/s^2 (Treiber 2000).
 
     `gap` is the bumper-to-bumper gap s (inf for a free road: the interaction term vanishes);
     s <= 0 (contact) is evaluated at CONTACT_GAP, a large finite braking that the simulator clips
     to a_min, instead of the NaN or sign flip the formula gives there.
     """
-    free = 1.0 - power(np.maximum(v, 0.0) / p.desired_speed, p.delta)
-    led = np.isfinite(gap)
-    s = np.where(led, np.maximum(gap, CONTACT_GAP), 1.0)
-    s_star = desired_gap(v, v - np.where(led, v_leader, v), p)
-    interaction = np.where(led, (s_star / s) ** 2, 0.0)
-    return p.max_acceleration * (free - interaction)
+    free = 1.0 - _power(_maximum(v, 0.0) / c.desired_speed, c.delta_int, c.delta)
+    if not np.isfinite(gap):
+        return c.max_acceleration * (free - 0.0)
+    q = _desired_gap(v, v - v_leader, c) / _maximum(gap, CONTACT_GAP)
+    return c.max_acceleration * (free - q * q)
+
+
+_acceleration = kernels._jit(_acceleration_py, _nrt=False)
+
+
+def _mobil_incentive_py(a_c, a_c_new, a_n, a_n_new, a_o, a_o_new, c):
+    """Incentive (m/s^2) a~_c - a_c + p (a~_n - a_n + a~_o - a_o) + a_bias (Kesting 2007).
+
+    c is the changer, n the new follower (in the target lane) and o the old follower; a tilde marks
+    an acceleration after the change. The bias a_bias is added because the change is toward the
+    changer's desired lane (the bias of Kesting 2007's asymmetric rules, used as Treiber and Kesting
+    2013, ch. 14, use it for strategic lane changes). A missing neighbour contributes 0 (pass
+    a = a~ = 0 for it).
+    """
+    return a_c_new - a_c + c.politeness * (a_n_new - a_n + a_o_new - a_o) + c.bias
+
+
+_mobil_incentive = kernels._jit(_mobil_incentive_py, _nrt=False)
+
+
+def _mobil_decision_py(incentive, a_n_new, c):
+    """Change if incentive > a_th (incentive criterion) and a~_n >= -b_safe (safety criterion)."""
+    return incentive > c.threshold and a_n_new >= -c.safe_braking
+
+
+_mobil_decision = kernels._jit(_mobil_decision_py, _nrt=False)
+
+
+# ---------------------------------------------------------------- array forms, for analysis
+
+
+def _elementwise(function, otype, *args):
+    """`function` of scalars applied to broadcast arrays. The compiled code may evaluate a branch
+    it then discards (a free road's interaction term at s = inf), which raises the floating-point
+    invalid flag that numpy would report; the results are unaffected."""
+    with np.errstate(invalid="ignore"):
+        return np.vectorize(function, otypes=[otype])(*args)
+
+
+def power(x: np.ndarray, exponent: float) -> np.ndarray:
+    """x ** exponent element by element (`_power`)."""
+    return _elementwise(lambda y: _power(float(y), _integral(exponent), float(exponent)), float, x)
+
+
+def desired_gap(v: np.ndarray, dv: np.ndarray, p: IDMParams) -> np.ndarray:
+    """s*(v, dv) in m element by element (`_desired_gap`); shapes broadcast."""
+    c = idm_constants(p)
+    return _elementwise(lambda a, b: _desired_gap(float(a), float(b), c), float, v, dv)
+
+
+def acceleration(v: np.ndarray, gap: np.ndarray, v_leader: np.ndarray, p: IDMParams) -> np.ndarray:
+    """IDM acceleration in m/s^2 element by element (`_acceleration`); shapes broadcast."""
+    c = idm_constants(p)
+    return _elementwise(lambda a, g, b: _acceleration(float(a), float(g), float(b), c), float,
+                        v, gap, v_leader)
 
 
 def equilibrium_gap(v: np.ndarray, p: IDMParams) -> np.ndarray:
@@ -73,27 +184,122 @@ def equilibrium_gap(v: np.ndarray, p: IDMParams) -> np.ndarray:
     return desired_gap(v, np.zeros_like(v), p) / np.sqrt(1.0 - power(v / p.desired_speed, p.delta))
 
 
-def mobil_incentive(a_c: np.ndarray, a_c_new: np.ndarray, a_n: np.ndarray, a_n_new: np.ndarray,
-                    a_o: np.ndarray, a_o_new: np.ndarray, p: Mobil) -> np.ndarray:
-    """Incentive (m/s^2) a~_c - a_c + p (a~_n - a_n + a~_o - a_o) + a_bias (Kesting 2007).
+def mobil_incentive(a_c, a_c_new, a_n, a_n_new, a_o, a_o_new, p: Mobil) -> np.ndarray:
+    """`_mobil_incentive` element by element; shapes broadcast."""
+    c = mobil_constants(p)
+    return _elementwise(lambda *a: _mobil_incentive(*map(float, a), c), float, a_c, a_c_new, a_n,
+                        a_n_new, a_o, a_o_new)
 
-    c is the changer, n the new follower (in the target lane) and o the old follower; a tilde marks
-    an acceleration after the change. The bias a_bias is added because the change is toward the
-    changer's desired lane (the bias of Kesting 2007's asymmetric rules, used as Treiber and Kesting
-    2013, ch. 14, use it for strategic lane changes). A missing neighbour contributes 0 (pass
-    a = a~ = 0 for it).
+
+def mobil_decision(incentive, a_n_new, p: Mobil) -> np.ndarray:
+    """`_mobil_decision` element by element; shapes broadcast."""
+    c = mobil_constants(p)
+    return _elementwise(lambda i, a: _mobil_decision(float(i), float(a), c), bool, incentive,
+                        a_n_new)
+
+
+# ---------------------------------------------------------------- MOBIL over a run
+
+
+def _spacing_py(x_behind, x_ahead, period):
+    """road.spacing of road positions (wrapped on a ring; period inf on an open road)."""
+    d = x_ahead - x_behind
+    return d + period if (d < 0 and period < np.inf) else d
+
+
+_spacing = kernels._jit(_spacing_py, _nrt=False)
+
+
+def _lane_neighbours_py(i, to, x, lane, target, period):
+    """(ahead, behind) of vehicle i's position x[i] in lane `to` (road.lane_neighbours).
+
+    The entries of lane `to` are its vehicles (position j) and those changing into it (position
+    N + j). Ahead is the entry at or ahead of x[i] first in (x, position) order; behind the one
+    strictly behind it last in that order. On a ring (period < inf) the lane's first entry is
+    ahead if none is, its last behind. Vehicle i itself, which is not changing, is not in `to`.
     """
-    return a_c_new - a_c + p.politeness * (a_n_new - a_n + a_o_new - a_o) + p.bias
+    n = x.size
+    ahead, behind, first, last = -1, -1, -1, -1
+    xa = xb = xf = xl = 0.0
+    pa = pb = pf = pl = 0
+    for j in range(n):
+        if lane[j] == to:
+            pos = j
+        elif target[j] == to:
+            pos = n + j
+        else:
+            continue
+        xj = x[j]
+        if xj >= x[i] and (ahead < 0 or xj < xa or (xj == xa and pos < pa)):
+            ahead, xa, pa = j, xj, pos
+        if xj < x[i] and (behind < 0 or xj > xb or (xj == xb and pos > pb)):
+            behind, xb, pb = j, xj, pos
+        if first < 0 or xj < xf or (xj == xf and pos < pf):
+            first, xf, pf = j, xj, pos
+        if last < 0 or xj > xl or (xj == xl and pos > pl):
+            last, xl, pl = j, xj, pos
+    if period < np.inf:
+        ahead = first if ahead < 0 else ahead
+        behind = last if behind < 0 else behind
+    return ahead, behind
 
 
-def mobil_decision(incentive: np.ndarray, a_n_new: np.ndarray, p: Mobil) -> np.ndarray:
-    """Change if incentive > a_th (incentive criterion) and a~_n >= -b_safe (safety criterion)."""
-    return (incentive > p.threshold) & (a_n_new >= -p.safe_braking)
+_lane_neighbours = kernels._jit(_lane_neighbours_py, _nrt=False)
+
+
+def _mobil_py(x, v, lane, target, desired, leader, follower, gap, v_leader, a_now, period, length,
+              c, m, candidate, new_leader, new_follower, a_c_new, a_n, a_n_new, a_o, a_o_new,
+              incentive, change):
+    """MOBIL's terms and decision for every vehicle of every run (see `mobil`), into the outputs.
+
+    `x` holds road positions (wrapped on a ring). Vehicles that are not candidates get 0 and -1.
+    """
+    b_runs, n = x.shape
+    for b in range(b_runs):
+        for i in range(n):
+            wants = desired[b, i] != lane[b, i] and target[b, i] == lane[b, i]
+            candidate[b, i] = wants
+            new_leader[b, i], new_follower[b, i] = -1, -1
+            a_c_new[b, i] = a_n[b, i] = a_n_new[b, i] = a_o[b, i] = a_o_new[b, i] = 0.0
+            incentive[b, i] = 0.0
+            change[b, i] = False
+            if not wants:
+                continue
+            to = lane[b, i] + (1 if desired[b, i] > lane[b, i] else -1)
+            ahead, behind = _lane_neighbours(i, to, x[b], lane[b], target[b], period)
+            new_leader[b, i], new_follower[b, i] = ahead, behind
+            # The changer behind its new leader.
+            if ahead >= 0:
+                a_c_new[b, i] = _acceleration(v[b, i], _spacing(x[b, i], x[b, ahead], period)
+                                              - length, v[b, ahead], c)
+            else:
+                a_c_new[b, i] = _acceleration(v[b, i], np.inf, 0.0, c)
+            # The new follower behind the changer, if the changer would be nearer than its leader.
+            if behind >= 0:
+                a_n[b, i] = a_n_new[b, i] = a_now[b, behind]
+                gap_n = _spacing(x[b, behind], x[b, i], period) - length
+                if gap_n < gap[b, behind]:
+                    a_n_new[b, i] = _acceleration(v[b, behind], gap_n, v[b, i], c)
+            # The old follower, who then follows the changer's old leader (or a free road). (On
+            # a ring the old leader can be the old follower itself; it then has the lane to itself.)
+            o, up = follower[b, i], leader[b, i]
+            if o >= 0 and leader[b, o] == i:
+                a_o[b, i] = a_now[b, o]
+                gap_o = _spacing(x[b, o], x[b, up], period) - length if (up >= 0 and up != o) \
+                    else np.inf
+                a_o_new[b, i] = _acceleration(v[b, o], gap_o, v_leader[b, i], c)
+            incentive[b, i] = _mobil_incentive(a_now[b, i], a_c_new[b, i], a_n[b, i],
+                                               a_n_new[b, i], a_o[b, i], a_o_new[b, i], m)
+            change[b, i] = _mobil_decision(incentive[b, i], a_n_new[b, i], m)
+
+
+_mobil = kernels._jit(_mobil_py, _nrt=False)
 
 
 @dataclass(frozen=True)
 class MobilTerms:
-    """The accelerations MOBIL weighs for every vehicle (0 where the neighbour does not exist)."""
+    """The accelerations MOBIL weighs for every vehicle (0 where the neighbour does not exist,
+    and for vehicles that are not candidates)."""
 
     candidate: np.ndarray  # bool: intends a change toward desired_lane and is not changing yet
     a_c: np.ndarray
@@ -112,46 +318,38 @@ def mobil(obs: Observation, config: Config, a_now: np.ndarray) -> MobilTerms:
     """MOBIL's criteria for every vehicle that wants a lane toward its desired lane.
 
     `a_now` (B, N) is every vehicle's IDM acceleration in the current situation. The neighbours in
-    the target lane come from `road.lane_neighbours`; the old ones are `obs.leader`/`obs.follower`
-    (a non-changing vehicle occupies one lane).
+    the target lane are those of `road.lane_neighbours` (`_lane_neighbours`); the old ones are
+    `obs.leader`/`obs.follower` (a non-changing vehicle occupies one lane).
     """
-    p, idm, length = config.mobil, config.idm, config.vehicles.length
     b, n = obs.shape
-    me = np.broadcast_to(np.arange(n), (b, n))
-    candidate = (obs.desired_lane != obs.lane) & ~obs.changing
-    target = np.where(candidate, obs.lane + np.sign(obs.desired_lane - obs.lane), obs.lane)
-    period = period_of(config.road)  # on a ring, gaps are measured along it (road.spacing)
-    ahead, behind = lane_neighbours(obs.x, obs.lane, obs.target_lane, target, obs.x, me, period)
+    period = float(config.road.length) if config.road.periodic else np.inf
+    x = wrap(obs.x, period) if config.road.periodic else obs.x
+    floats = [np.empty((b, n)) for _ in range(6)]
+    ints = [np.empty((b, n), dtype=np.int64) for _ in range(2)]
+    flags = [np.empty((b, n), dtype=bool) for _ in range(2)]
+    a_now = np.ascontiguousarray(a_now, dtype=np.float64)
+    _mobil(*(np.ascontiguousarray(a, dtype=np.float64) for a in (x, obs.v)),
+           *(np.ascontiguousarray(a, dtype=np.int64) for a in (
+               obs.lane, obs.target_lane, obs.desired_lane, obs.leader, obs.follower)),
+           *(np.ascontiguousarray(a, dtype=np.float64) for a in (obs.gap, obs.v_leader)), a_now,
+           period, float(config.vehicles.length), idm_constants(config.idm),
+           mobil_constants(config.mobil), flags[0], *ints, *floats, flags[1])
+    a_c_new, a_n, a_n_new, a_o, a_o_new, incentive = floats
+    return MobilTerms(candidate=flags[0], a_c=a_now, a_c_new=a_c_new, a_n=a_n, a_n_new=a_n_new,
+                      a_o=a_o, a_o_new=a_o_new, new_leader=ints[0], new_follower=ints[1],
+                      incentive=incentive, change=flags[1])
 
-    def gap(x_behind, x_ahead):
-        return spacing(x_behind, x_ahead, period) - length
 
-    # The changer behind its new leader.
-    gap_c = np.where(ahead >= 0, gap(obs.x, gather(obs.x, ahead, 0.0)), np.inf)
-    a_c_new = acceleration(obs.v, gap_c, gather(obs.v, ahead, 0.0), idm)
+def _accelerations_py(v, gap, v_leader, dt, c, a, target):
+    """Every vehicle's IDM acceleration a and its target speed v + a dt, all runs."""
+    b_runs, n = v.shape
+    for b in range(b_runs):
+        for i in range(n):
+            a[b, i] = _acceleration(v[b, i], gap[b, i], v_leader[b, i], c)
+            target[b, i] = v[b, i] + a[b, i] * dt
 
-    # The new follower behind the changer, if the changer would be nearer than its present leader.
-    has_n = behind >= 0
-    a_n = np.where(has_n, gather(a_now, behind, 0.0), 0.0)
-    gap_n = np.where(has_n, gap(gather(obs.x, behind, 0.0), obs.x), np.inf)
-    nearer = has_n & (gap_n < gather(obs.gap, behind, np.inf))
-    a_n_new = np.where(nearer, acceleration(gather(obs.v, behind, 0.0), gap_n, obs.v, idm), a_n)
 
-    # The old follower, who then follows the changer's old leader (or a free road).
-    o = obs.follower
-    has_o = (o >= 0) & (gather(obs.leader, o, -1) == me)
-    a_o = np.where(has_o, gather(a_now, o, 0.0), 0.0)
-    lead = obs.leader
-    # (On a ring the old leader can be the old follower itself; it then has the lane to itself.)
-    gap_o = np.where((lead >= 0) & (lead != o),
-                     gap(gather(obs.x, o, 0.0), gather(obs.x, lead, 0.0)), np.inf)
-    a_o_new = np.where(has_o, acceleration(gather(obs.v, o, 0.0), gap_o, obs.v_leader, idm), 0.0)
-
-    incentive = mobil_incentive(a_now, a_c_new, a_n, a_n_new, a_o, a_o_new, p)
-    change = candidate & mobil_decision(incentive, a_n_new, p)
-    return MobilTerms(candidate=candidate, a_c=a_now, a_c_new=a_c_new, a_n=a_n, a_n_new=a_n_new,
-                      a_o=a_o, a_o_new=a_o_new, new_leader=ahead, new_follower=behind,
-                      incentive=incentive, change=change)
+_accelerations = kernels._jit(_accelerations_py, _nrt=False)
 
 
 @register("idm")
@@ -161,9 +359,13 @@ class IDMMobil:
     name: str = "idm"
 
     def decide(self, obs: Observation, draws: Draws) -> Decision:
-        a = acceleration(obs.v, obs.gap, obs.v_leader, self.config.idm)
+        v = np.ascontiguousarray(obs.v, dtype=np.float64)
+        a, target = np.empty(obs.shape), np.empty(obs.shape)
+        _accelerations(v, np.ascontiguousarray(obs.gap, dtype=np.float64),
+                       np.ascontiguousarray(obs.v_leader, dtype=np.float64),
+                       float(self.config.dynamics.dt), idm_constants(self.config.idm), a, target)
         change = mobil(obs, self.config, a).change
-        return Decision(target_speed=obs.v + a * self.config.dynamics.dt,
+        return Decision(target_speed=target,
                         kind=np.full(obs.shape, DecisionKind.IDM, dtype=np.int8),
                         a_causal=np.zeros(obs.shape), p_imitation=np.full(obs.shape, np.nan),
                         lane_change=change)

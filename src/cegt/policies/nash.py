@@ -14,21 +14,83 @@ A player keeps its current choice unless another trial is better by more than `G
 round in which no one changes certifies the profile as an equilibrium on the grid (no unilateral
 deviation gains more than `GAIN_TOL`). Runs that do not converge keep the last iterate, and say so
 in the diagnostics (`nash_converged` = 0, `nash_max_gain` > 0).
+
+The search runs compiled (`_solve`, through `kernels._jit`), looping over runs, rounds, players and
+trials; the payoff of a trial is `_payoff`, the one place the game drivers' selfish payoff is
+written. It performs numpy's operations in numpy's order (the run's speed sum as numpy's pairwise
+summation, `kernels._pairwise_sum`; argmax's first maximum), so results are those of the former
+vectorised solver bit for bit. There is no numpy twin.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from .. import kernels
 from ..config import Config
 from ..random import Draws
-from ..rewards import speed_ratio, trial_terms
-from ..road import gather
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 
 GAIN_TOL = 1e-9  # reward units: a deviation must gain more than this to count as an improvement
+
+
+class PayoffConstants(NamedTuple):
+    """The constants of `_payoff` (config.rewards, .collision, .vehicles), by name."""
+
+    horizon: float  # s, rewards.safety_horizon
+    safety_base: float  # rewards.safety_base
+    efficiency_base: float  # rewards.efficiency_base
+    penalty: float  # rewards.collision_penalty
+    d_safe: float  # m, collision.d_safe
+    length: float  # m, vehicles.length
+
+
+def payoff_constants(config: Config) -> PayoffConstants:
+    r = config.rewards
+    return PayoffConstants(float(r.safety_horizon), float(r.safety_base),
+                           float(r.efficiency_base), float(r.collision_penalty),
+                           float(config.collision.d_safe), float(config.vehicles.length))
+
+
+def _payoff_py(gap, v_ahead, s, v_avg, w_s, w_e, c):
+    """w_s R_safety + w_e R_efficiency + P_collision of a player at speed s (eq. 11-12, Alg. 2).
+
+    `gap` is today's bumper gap to the leader (inf for none), `v_ahead` the leader's speed assumed
+    over the look-ahead, `v_avg` the run's mean speed with s in place. R_safety = base / max(d, 1)
+    at the predicted gap d = gap + (v_ahead - s) h (0 without a leader, gap = inf, where d is
+    not finite: speeds are); R_efficiency = base *
+    s / v_avg (ratio 1 for v_avg <= 0); the collision penalty, a fact and not a preference, is not
+    weighted, and counts when d + length < d_safe (eq. 32). The weights are a driving style (Hang
+    et al. 2020); a player's true style is (1, 1), the step reward (rewards.trial_terms) without
+    its cooperation and causal terms, which are constant in the player's own choice.
+    """
+    d = gap + (v_ahead - s) * c.horizon
+    safety = c.safety_base / max(d, 1.0) if gap < np.inf else 0.0
+    efficiency = c.efficiency_base * (s / v_avg if v_avg > 0 else 1.0)
+    collision = c.penalty if d + c.length < c.d_safe else 0.0
+    return w_s * safety + w_e * efficiency + collision
+
+
+_payoff = kernels._jit(_payoff_py, _nrt=False, inline="always")
+
+
+def _argmax_py(u, size):
+    """numpy's argmax of u[:size]: the first maximum, or the first NaN. Branch-free (selects),
+    as the winner's position is unpredictable."""
+    best = 0
+    top = u[0]
+    for k in range(1, size):
+        x = u[k]
+        take = x > top or (x != x and top == top)
+        best = k if take else best
+        top = x if take else top
+    return best
+
+
+_argmax = kernels._jit(_argmax_py, _nrt=False, inline="always")
 
 
 def trial_grid(obs: Observation, config: Config) -> tuple[np.ndarray, np.ndarray]:
@@ -43,40 +105,82 @@ def trial_grid(obs: Observation, config: Config) -> tuple[np.ndarray, np.ndarray
     return trials, feasible
 
 
-def selfish_payoff(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_self: np.ndarray,
-                   v_avg: np.ndarray, w_safety=1.0, w_efficiency=1.0) -> np.ndarray:
-    """w_s R_safety + w_e R_efficiency + P_collision at the predicted gap (eq. 11-12, Alg. 2).
+def _responses_py(trials, feasible, choice, profile, leader, gap, n, c, u, new, stack, values):
+    """One round of simultaneous best responses in one run: every player's best trial against
+    `profile` (others' choices), switching (into `new`) only for a gain > GAIN_TOL; returns the
+    largest gain (NaN-propagating, as numpy's max) and whether anyone switched.
 
-    `gap` is today's bumper gap to the leader (inf for none), `v_leader` the leader's speed assumed
-    over the look-ahead, `v_self` the player's trial speed and `v_avg` the run's mean speed with
-    that trial in place. The weights are a driving style (Hang et al. 2020); a player's true style
-    is (1, 1), which is the step reward without its cooperation and causal terms. Shapes broadcast.
+    u_i(s) = R_safety(d_i + (s_leader(i) - s) h) + R_eff(s / mean(s_-i, s)) + P_c, the mean as
+    ((sum of the profile - s_i) + s) / n with numpy's pairwise sum; -inf for infeasible trials.
     """
-    terms = trial_terms(config, gap, v_leader, v_self, speed_ratio(v_self, v_avg))
-    return w_safety * terms["safety"] + w_efficiency * terms["efficiency"] + terms["collision"]
+    total = kernels._pairwise_sum(profile, 0, profile.size, stack, values)
+    size = trials.shape[1]
+    most = -np.inf
+    moved = False
+    for i in range(profile.size):
+        ahead = profile[leader[i]] if leader[i] >= 0 else 0.0
+        others = total - profile[i]
+        g = gap[i]
+        row, ok = trials[i], feasible[i]
+        for k in range(size):
+            t = row[k]
+            score = _payoff(g, ahead, t, (others + t) / n, 1.0, 1.0, c)
+            u[k] = score if ok[k] else -np.inf
+        best = _argmax(u, size)
+        gain = u[best] - u[choice[i]]
+        new[i] = best if gain > GAIN_TOL else choice[i]
+        moved = moved or new[i] != choice[i]
+        if gain > most or gain != gain:
+            most = gain
+    return most, moved
 
 
-def payoffs(obs: Observation, config: Config, trials: np.ndarray, feasible: np.ndarray,
-            profile: np.ndarray) -> np.ndarray:
-    """Payoff (B, N, K) of every player's every trial, the others playing `profile` (B, N) m/s.
+def _solve_py(v, leader, gap, offsets, v_min, v_max, max_iterations, c, choice, speed,
+              converged, iterations, max_gain):
+    """Iterated simultaneous best response in every run (see `solve`), into the outputs."""
+    b_runs, n = v.shape
+    size = offsets.size
+    trials = np.empty((n, size))
+    feasible = np.empty((n, size), dtype=np.bool_)
+    profile = np.empty(n)
+    new = np.empty(n, dtype=np.int64)
+    u = np.empty(size)
+    stack, values = kernels.pairwise_scratch()
+    for b in range(b_runs):
+        for i in range(n):
+            for k in range(size):
+                t = v[b, i] + offsets[k]
+                trials[i, k] = t
+                feasible[i, k] = t >= v_min and t <= v_max
+        mine = choice[b]
+        mine[:] = 0  # index 0 of the grid is offset 0: keep the current speed
+        done, rounds, most = False, 0, np.inf
+        for _ in range(max_iterations):
+            for i in range(n):
+                profile[i] = trials[i, mine[i]]
+            most, moved = _responses(trials, feasible, mine, profile, leader[b], gap[b], float(n),
+                                     c, u, new, stack, values)
+            rounds += 1
+            if not moved:
+                done = True
+                break
+            mine[:] = new
+        if not done:
+            # The last iterate was never checked: what a deviation would still gain there.
+            for i in range(n):
+                profile[i] = trials[i, mine[i]]
+            most, _ = _responses(trials, feasible, mine, profile, leader[b], gap[b], float(n), c,
+                                 u, new, stack, values)
+        for i in range(n):
+            speed[b, i] = trials[i, mine[i]]
+        converged[b] = done
+        iterations[b] = rounds
+        max_gain[b] = most if (most >= 0.0 or most != most) else 0.0
 
-    u_i(s_i, s_-i) = R_safety(d_i + (s_leader(i) - s_i) h) + R_eff(s_i / mean(s_-i, s_i)) + P_c;
-    -inf for infeasible trials.
-    """
-    n = obs.shape[1]
-    v_lead = gather(profile, obs.leader, fill=0.0)
-    v_avg = (profile.sum(axis=1)[:, None, None] - profile[..., None] + trials) / n
-    u = selfish_payoff(config, obs.gap[..., None], v_lead[..., None], trials, v_avg)
-    return np.where(feasible, u, -np.inf)
 
 
-def best_response_step(u: np.ndarray, choice: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(new choice (B, N), gain (B, N)): switch to the best trial only if it gains > GAIN_TOL."""
-    best = np.argmax(u, axis=-1)
-    u_best = np.take_along_axis(u, best[..., None], -1)[..., 0]
-    u_now = np.take_along_axis(u, choice[..., None], -1)[..., 0]
-    gain = u_best - u_now
-    return np.where(gain > GAIN_TOL, best, choice), gain
+_responses = kernels._jit(_responses_py, _nrt=False)
+_solve = kernels._jit(_solve_py)
 
 
 @dataclass(frozen=True)
@@ -94,35 +198,25 @@ def solve(obs: Observation, config: Config) -> Equilibrium:
     """Iterated simultaneous best response from "keep the current speed" (SPEC.md 5).
 
     Round k computes every player's best response to profile s_k. If no one changes, s_k is an
-    equilibrium and the run has converged after k rounds; otherwise s_{k+1} is the responses. A run
-    that has converged is frozen; the loop ends when all have, or after `nash.max_iterations`
-    rounds, when the unconverged runs keep the last iterate s_{max+1}.
+    equilibrium and the run has converged after k rounds; otherwise s_{k+1} is the responses.
+    Each run stops when it has converged, or after `nash.max_iterations` rounds, when it keeps
+    the last iterate s_{max+1}, and `max_gain` is what a deviation would still gain there.
     """
-    trials, feasible = trial_grid(obs, config)
-    b, n, _ = trials.shape
-    choice = np.zeros((b, n), dtype=np.int64)  # index 0 of the grid is offset 0: keep the speed
-    converged = np.zeros(b, dtype=bool)
-    iterations = np.zeros(b, dtype=np.int64)
-    max_gain = np.full(b, np.inf)
-    for _ in range(config.nash.max_iterations):
-        profile = np.take_along_axis(trials, choice[..., None], -1)[..., 0]
-        new, gain = best_response_step(payoffs(obs, config, trials, feasible, profile), choice)
-        active = ~converged
-        iterations += active
-        settled = active & ~(new != choice).any(axis=1)
-        max_gain = np.where(active, gain.max(axis=1), max_gain)
-        converged |= settled
-        choice = np.where(converged[:, None], choice, new)
-        if converged.all():
-            break
-    if not converged.all():
-        # The last iterate was never checked: measure what a deviation would still gain there.
-        profile = np.take_along_axis(trials, choice[..., None], -1)[..., 0]
-        _, gain = best_response_step(payoffs(obs, config, trials, feasible, profile), choice)
-        max_gain = np.where(converged, max_gain, gain.max(axis=1))
-    speed = np.take_along_axis(trials, choice[..., None], -1)[..., 0]
+    ev, dyn = config.evolution, config.dynamics
+    b, n = obs.shape
+    choice = np.empty((b, n), dtype=np.int64)
+    speed = np.empty((b, n))
+    converged = np.empty(b, dtype=bool)
+    iterations = np.empty(b, dtype=np.int64)
+    max_gain = np.empty(b)
+    _solve(np.ascontiguousarray(obs.v, dtype=np.float64),
+           np.ascontiguousarray(obs.leader, dtype=np.int64),
+           np.ascontiguousarray(obs.gap, dtype=np.float64),
+           trial_offsets(ev.trial_range, ev.trial_step), float(dyn.v_min), float(dyn.v_max),
+           int(config.nash.max_iterations), payoff_constants(config), choice, speed, converged,
+           iterations, max_gain)
     return Equilibrium(choice=choice, speed=speed, converged=converged, iterations=iterations,
-                       max_gain=np.maximum(max_gain, 0.0))
+                       max_gain=max_gain)
 
 
 @register("nash")

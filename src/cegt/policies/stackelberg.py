@@ -18,22 +18,27 @@ predicted safety weight (stackelberg.style_error * N(0, 1)). The leader then pla
 on the (runs, pairs, leader trial, follower trial) payoff tensor. A vehicle without a follower
 (the rear-most of its lane) plays follower: its true-style best response to its leader's
 Stackelberg choice.
+
+Everything runs compiled (`_solve`, through `kernels._jit`), looping over runs, pairs and trials,
+with the payoff `nash._payoff`. It performs numpy's operations in numpy's order, so results are
+those of the former vectorised solver (a (runs, pairs, K, K) tensor in chunks of runs) bit for bit;
+there is no numpy twin and no tensor: a pair's follower table is evaluated one leader trial at a
+time.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import numpy as np
 
+from .. import kernels
 from ..config import Config
 from ..random import Draws
-from ..rewards import contact_predicted, efficiency, predicted_gap, safety
-from ..road import gather
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
-from .nash import selfish_payoff, trial_grid
+from .nash import _argmax, _payoff, payoff_constants, trial_grid
 
-CHUNK_ELEMENTS = 1 << 22  # runs are solved in chunks whose pair tensor has at most this many cells
+__all__ = ["PairGame", "Stackelberg", "assumed_style", "lattice", "solve_pairs", "trial_grid"]
 
 
 def assumed_style(style_error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,131 +54,182 @@ def assumed_style(style_error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class PairGame:
-    """The solved pair games: leader choices, predicted follower reactions, and the tensors."""
+    """The solved pair games: leader choices, predicted follower reactions, and the targets."""
 
-    leader_speed: np.ndarray  # (B, N) m/s, Stackelberg choice of each vehicle as a pair leader
-    predicted_follower: np.ndarray  # (B, N) m/s, its follower's predicted reaction to that choice
+    leader_speed: np.ndarray  # (B, N) m/s, Stackelberg choice of each pair leader (else v)
+    predicted_follower: np.ndarray  # (B, N) m/s, its follower's predicted reaction to it (else NaN)
     has_pair: np.ndarray  # (B, N) bool: the vehicle has a follower
     u_leader: np.ndarray  # (B, N, K) leader payoff of each trial a against the reaction c*(a)
-    u_follower: np.ndarray  # (B, N, K, K) follower payoff (assumed style) over (a, c)
     reaction: np.ndarray  # (B, N, K) index of the follower trial c*(a) predicted for each a
+    target: np.ndarray  # (B, N) m/s: pair leaders' choices, the rear-most vehicles' responses
 
 
-def follower_payoffs_direct(config: Config, f_gap, v_seen, fol_t, v_avg, w_s, w_e,
-                            fol_ok) -> np.ndarray:
-    """The follower's assumed-style payoff over (leader trial, follower trial), cell by cell.
+def lattice(config: Config) -> tuple[np.ndarray, np.ndarray, int]:
+    """(shifts (L,), k (K,), k_max) of the trial grid: trial j is v + k[j] * step.
 
-    Arguments broadcast to (..., K, K): `v_seen` the speed of the vehicle the follower follows
-    (the leader's trial, or another vehicle's current speed), `fol_t` its own trials, `v_avg` the
-    run's mean speed in each cell. -inf for the follower's infeasible trials.
-    """
-    u = selfish_payoff(config, f_gap, v_seen, fol_t, v_avg, w_s, w_e)
-    return np.where(fol_ok, u, -np.inf)
-
-
-def lattice(config: Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(shifts (L,), index of k_a - k_c (K, K), index of k_a + k_c (K, K)) of the trial grid.
-
-    Trials are v + k * step with integer k; the follower's predicted gap depends on the two
-    trials only through k_a - k_c, and the mean speed only through k_a + k_c, so both are computed
-    once on the L = 4 k_max + 1 shifts and spread over the (K, K) table by indexing.
+    The follower's predicted gap depends on the two trials of a pair only through k_a - k_c, and
+    the mean speed only through k_a + k_c, so both are computed once on the L = 4 k_max + 1
+    shifts (k_a -+ k_c) * step and looked up at index k_a -+ k_c + 2 k_max.
     """
     ev = config.evolution
     k_max = int(round(ev.trial_range / ev.trial_step))
     k = np.rint(trial_offsets(ev.trial_range, ev.trial_step) / ev.trial_step).astype(np.int64)
     shifts = np.arange(-2 * k_max, 2 * k_max + 1) * ev.trial_step
-    return shifts, k[:, None] - k[None, :] + 2 * k_max, k[:, None] + k[None, :] + 2 * k_max
+    return shifts, k, k_max
 
 
-def solve_pairs(obs: Observation, config: Config) -> PairGame:
-    """Every (vehicle, its follower) pair's Stackelberg solution, all pairs at once (eq. above).
+def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v_leader, shifts,
+                  k, k_max, rank, direct, c, t_gap, t_eff, u, scratch, reaction):
+    """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
 
-    The follower's payoff is a full (B, N, K, K) tensor over (leader trial, follower trial); the
-    leader's is needed only at the predicted reactions, so it is evaluated there, (B, N, K).
-    The tensor is U_f[a, c] = w_s R_safety(d[k_a - k_c]) + P_c[k_a - k_c] + c * w_e R_eff_base /
-    v_avg[k_a + k_c] (`lattice`); pairs where that form does not hold (the follower follows
-    another vehicle, or a mean speed of 0) are computed cell by cell.
+    U_f(a, c) = w_s R_safety(d) + P_c(d) + w_e R_eff(c / v_avg), d = gap_f + (a - c) h, v_avg =
+    (rest + a + c) / n. Where f follows i and no mean speed on the lattice is <= 0, it is the
+    lattice form U_f = T_gap[k_a - k_c] + c * T_eff[k_a + k_c] (`lattice`), scanned by increasing
+    k (rank[q] is the grid index of the trial of k = q - k_max) so that the tables are read in
+    order and every leader trial's running maximum is independent of the others'. Otherwise (f follows another vehicle, whose
+    current speed it then reacts to, or some mean speed is 0) `_payoff` cell by cell (`direct`,
+    also forced by the caller). -inf for the follower's infeasible trials; u and scratch hold K.
     """
-    r = config.rewards
-    trials, feasible = trial_grid(obs, config)
-    b, n, _ = trials.shape
-    f = obs.follower
-    has_pair = f >= 0
-    fol_t = np.take_along_axis(trials, np.maximum(f, 0)[..., None], 1)  # (B, N, K)
-    fol_ok = np.take_along_axis(feasible, np.maximum(f, 0)[..., None], 1)
-    v_f_now = gather(obs.v, f, fill=0.0)
-    rest = obs.v.sum(axis=1, keepdims=True) - obs.v - v_f_now  # everyone else, current speeds
-    w_s, w_e = assumed_style(np.asarray(obs.style, dtype=float))
-
-    # The follower's predicted reaction c*(a) to each leader trial a, with the assumed style. It
-    # reacts to the pair leader's trial if that is the vehicle it follows (a lane changer may
-    # follow a nearer vehicle in its other lane; then it reacts to that one's current speed).
-    f_gap = gather(obs.gap, f, fill=np.inf)
-    follows_me = gather(obs.leader, f, fill=-1) == np.arange(n)[None, :]
-    shifts, diff_index, sum_index = lattice(config)
-    d = predicted_gap(f_gap[..., None], obs.v[..., None] + shifts, v_f_now[..., None],
-                      r.safety_horizon)
-    t_gap = (w_s[:, None, None] * safety(d, r.safety_base)
-             + np.where(contact_predicted(d, config.collision.d_safe, config.vehicles.length),
-                        r.collision_penalty, 0.0))
-    v_avg_sum = ((rest + obs.v + v_f_now)[..., None] + shifts) / n
-    t_eff = w_e[:, None, None] * efficiency(1.0, v_avg_sum, r.efficiency_base)
-    u_fol = (np.take(t_gap, diff_index, axis=-1)
-             + fol_t[..., None, :] * np.take(t_eff, sum_index, axis=-1))
-    u_fol = np.where(fol_ok[..., None, :], u_fol, -np.inf)
-    direct = has_pair & (~follows_me | (v_avg_sum <= 0).any(axis=-1))
-    if direct.any():
-        rb, ri = np.nonzero(direct)
-        lead = trials[rb, ri][:, :, None]
-        seen = np.where(follows_me[rb, ri][:, None, None], lead,
-                        gather(obs.v_leader, f, fill=0.0)[rb, ri][:, None, None])
-        ft = fol_t[rb, ri][:, None, :]
-        u_fol[rb, ri] = follower_payoffs_direct(
-            config, f_gap[rb, ri][:, None, None], seen, ft, (rest[rb, ri][:, None, None] + lead
-                                                             + ft) / n,
-            w_s[rb][:, None, None], w_e[rb][:, None, None], fol_ok[rb, ri][:, None, :])
-    reaction = np.argmax(u_fol, axis=-1)  # (B, N, K): ties to the trial closest to v_f
-
-    # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed.
-    c_star = np.take_along_axis(fol_t, reaction, -1)
-    v_avg_at = (rest[..., None] + trials + np.where(has_pair[..., None], c_star, 0.0)) / n
-    v_ahead = np.where(obs.leader >= 0, obs.v_leader, 0.0)
-    u_lead = selfish_payoff(config, obs.gap[..., None], v_ahead[..., None], trials, v_avg_at)
-    u_lead = np.where(feasible, u_lead, -np.inf)
-    best = np.argmax(u_lead, axis=-1)  # ties to the trial closest to the leader's own speed
-    leader_speed = np.take_along_axis(trials, best[..., None], -1)[..., 0]
-    predicted = np.take_along_axis(c_star, best[..., None], -1)[..., 0]
-    return PairGame(leader_speed=leader_speed, predicted_follower=predicted, has_pair=has_pair,
-                    u_leader=u_lead, u_follower=u_fol, reaction=reaction)
+    size = trials.shape[1]
+    v_i, v_f = trials[i, 0], trials[f, 0]  # index 0 is offset 0: the current speeds
+    f_gap = gap[f]
+    follows_me = leader[f] == i
+    total = (rest + v_i) + v_f
+    for m in range(shifts.size):
+        v_avg = (total + shifts[m]) / n
+        t_eff[m] = v_avg
+        direct = direct or v_avg <= 0
+    direct = direct or not follows_me
+    if direct:
+        for a in range(size):
+            lead = trials[i, a]
+            seen = lead if follows_me else v_leader[f]
+            for j in range(size):
+                ft = trials[f, j]
+                score = _payoff(f_gap, seen, ft, ((rest + lead) + ft) / n, w_s, w_e, c)
+                u[j] = score if feasible[f, j] else -np.inf
+            reaction[a] = _argmax(u, size)
+        return
+    for m in range(shifts.size):
+        d = f_gap + ((v_i + shifts[m]) - v_f) * c.horizon
+        safety = c.safety_base / max(d, 1.0) if np.isfinite(d) else 0.0
+        t_gap[m] = w_s * safety + (c.penalty if d + c.length < c.d_safe else 0.0)
+        t_eff[m] = w_e * (c.efficiency_base * (1.0 / t_eff[m] if t_eff[m] > 0 else 1.0))
+    # Leader trials a and follower trials c both by increasing k (position p, q = k + k_max):
+    # T_gap[k_a - k_c + 2 k_max] = t_gap[p - q + 2 k_max], T_eff[k_a + k_c + 2 k_max] =
+    # t_eff[p + q], so for one c the cells of every a are read in order, and each a keeps its
+    # running maximum (`top`, the first in grid order: trial rank[q]) in its own lane.
+    top, best = u[:size], scratch[:size]
+    top[:] = -np.inf
+    best[:] = 0
+    for q in range(size):
+        j = rank[q]
+        if not feasible[f, j]:
+            continue  # -inf never wins (all -inf: argmax 0, which `best` holds)
+        ft = trials[f, j]
+        for p in range(size):
+            x = t_gap[p - q + 2 * k_max] + ft * t_eff[p + q]
+            take = x > top[p] or (x == top[p] and j < best[p])
+            top[p] = x if take else top[p]
+            best[p] = j if take else best[p]
+    for p in range(size):
+        reaction[rank[p]] = best[p]
 
 
-def follower_response(obs: Observation, config: Config, game: PairGame) -> np.ndarray:
-    """True-style best response (B, N) of every vehicle to its leader's Stackelberg choice.
+_reactions = kernels._jit(_reactions_py, _nrt=False)
 
-    The leader's choice is its pair-leader speed where it leads a pair, else its current speed;
-    the mean speed uses every pair leader's choice and every other vehicle's current speed.
+
+def _solve_py(v, leader, follower, gap, v_leader, w_s, offsets, v_min, v_max, shifts, k, k_max,
+              direct, c, leader_speed, predicted, u_leader, reaction, target):
+    """Every run's pair games and rear-most responses (see `solve_pairs`), into the outputs."""
+    b_runs, n = v.shape
+    size = offsets.size
+    nf = float(n)
+    trials = np.empty((n, size))
+    feasible = np.empty((n, size), dtype=np.bool_)
+    t_gap = np.empty(shifts.size)
+    t_eff = np.empty(shifts.size)
+    u = np.empty(size)
+    scratch = np.empty(size, dtype=np.int64)
+    rank = np.empty(size, dtype=np.int64)  # grid index of the trial of k = q - k_max
+    for j in range(size):
+        rank[k[j] + k_max] = j
+    stack, values = kernels.pairwise_scratch()
+    for b in range(b_runs):
+        for i in range(n):
+            for j in range(size):
+                t = v[b, i] + offsets[j]
+                trials[i, j] = t
+                feasible[i, j] = t >= v_min and t <= v_max
+        total = kernels._pairwise_sum(v[b], 0, n, stack, values)
+        for i in range(n):
+            f = follower[b, i]
+            if f < 0:
+                leader_speed[b, i] = v[b, i]
+                predicted[b, i] = np.nan
+                u_leader[b, i, :] = np.nan
+                reaction[b, i, :] = -1
+                continue
+            rest = (total - v[b, i]) - v[b, f]  # everyone but the pair, at current speeds
+            _reactions(trials, feasible, i, f, rest, nf, w_s[b], 1.0, gap[b], leader[b],
+                       v_leader[b], shifts, k, k_max, rank, direct, c, t_gap, t_eff, u,
+                       scratch, reaction[b, i])
+            # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed.
+            ahead = v_leader[b, i] if leader[b, i] >= 0 else 0.0
+            for a in range(size):
+                t = trials[i, a]
+                u_leader[b, i, a] = _payoff(gap[b, i], ahead, t, ((rest + t) + trials[
+                    f, reaction[b, i, a]]) / nf, 1.0, 1.0, c) if feasible[i, a] else -np.inf
+            best = _argmax(u_leader[b, i], size)  # ties to the trial closest to its own speed
+            leader_speed[b, i] = trials[i, best]
+            predicted[b, i] = trials[f, reaction[b, i, best]]
+        # The rear-most vehicles: true-style best responses to their leaders' planned speeds.
+        planned = leader_speed[b]  # a pair leader's choice, else the current speed
+        total = kernels._pairwise_sum(planned, 0, n, stack, values)
+        for i in range(n):
+            if follower[b, i] >= 0:
+                target[b, i] = planned[i]
+                continue
+            ahead = planned[leader[b, i]] if leader[b, i] >= 0 else 0.0
+            others = total - planned[i]
+            for j in range(size):
+                t = trials[i, j]
+                u[j] = _payoff(gap[b, i], ahead, t, (others + t) / nf, 1.0, 1.0, c) \
+                    if feasible[i, j] else -np.inf
+            target[b, i] = trials[i, _argmax(u, size)]
+
+
+_solve = kernels._jit(_solve_py)
+
+
+def solve_pairs(obs: Observation, config: Config, direct: bool = False) -> PairGame:
+    """Every (vehicle, its follower) pair's Stackelberg solution, and the rear-most responses.
+
+    For each leader trial a the follower's predicted reaction is c*(a) = argmax_c U_f^assumed(a,
+    c) (`_reactions`); the leader plays a* = argmax_a U_leader(a, c*(a)), its payoff the selfish
+    one against the mean speed with a and c*(a) in place. A vehicle without a follower plays its
+    true-style best response to its leader's planned speed. `direct`: evaluate every follower
+    table cell by cell instead of on the lattice (for the tests; the same results).
     """
-    trials, feasible = trial_grid(obs, config)
-    n = obs.shape[1]
-    planned = np.where(game.has_pair, game.leader_speed, obs.v)
-    v_lead = gather(planned, obs.leader, fill=0.0)
-    v_avg = (planned.sum(axis=1)[:, None, None] - planned[..., None] + trials) / n
-    u = selfish_payoff(config, obs.gap[..., None], v_lead[..., None], trials, v_avg)
-    best = np.argmax(np.where(feasible, u, -np.inf), axis=-1)
-    return np.take_along_axis(trials, best[..., None], -1)[..., 0]
-
-
-def runs_slice(obs: Observation, rows: slice) -> Observation:
-    """The observation of some runs only (every field has the run axis first)."""
-    return replace(obs, **{f.name: getattr(obs, f.name)[rows] for f in fields(obs)})
-
-
-def plan(obs: Observation, config: Config) -> tuple[np.ndarray, np.ndarray]:
-    """(target speed, has a follower) of every vehicle: pair leaders' Stackelberg choices, and the
-    rear-most vehicles' best responses to them."""
-    game = solve_pairs(obs, config)
-    target = np.where(game.has_pair, game.leader_speed, follower_response(obs, config, game))
-    return target, game.has_pair
+    ev, dyn = config.evolution, config.dynamics
+    b, n = obs.shape
+    offsets = trial_offsets(ev.trial_range, ev.trial_step)
+    shifts, k, k_max = lattice(config)
+    w_s, _ = assumed_style(np.asarray(obs.style, dtype=float))
+    leader_speed, predicted, target = np.empty((b, n)), np.empty((b, n)), np.empty((b, n))
+    u_leader = np.empty((b, n, offsets.size))
+    reaction = np.empty((b, n, offsets.size), dtype=np.int64)
+    _solve(np.ascontiguousarray(obs.v, dtype=np.float64),
+           np.ascontiguousarray(obs.leader, dtype=np.int64),
+           np.ascontiguousarray(obs.follower, dtype=np.int64),
+           np.ascontiguousarray(obs.gap, dtype=np.float64),
+           np.ascontiguousarray(obs.v_leader, dtype=np.float64),
+           np.ascontiguousarray(w_s, dtype=np.float64), offsets, float(dyn.v_min),
+           float(dyn.v_max), shifts, k, k_max, bool(direct), payoff_constants(config),
+           leader_speed, predicted, u_leader, reaction, target)
+    return PairGame(leader_speed=leader_speed, predicted_follower=predicted,
+                    has_pair=obs.follower >= 0, u_leader=u_leader, reaction=reaction,
+                    target=target)
 
 
 @register("stackelberg")
@@ -183,16 +239,9 @@ class Stackelberg:
     name: str = "stackelberg"
 
     def decide(self, obs: Observation, draws: Draws) -> Decision:
-        b, n = obs.shape
-        k = trial_grid(runs_slice(obs, slice(0, 1)), self.config)[0].shape[-1]
-        # Runs are independent, so solving them in chunks bounds the (runs, N, K, K) tensor's
-        # memory without changing any result.
-        step = max(1, CHUNK_ELEMENTS // max(1, n * k * k))
-        parts = [plan(runs_slice(obs, slice(r, r + step)), self.config) for r in range(0, b, step)]
-        target = np.concatenate([t for t, _ in parts])
-        has_pair = np.concatenate([h for _, h in parts])
-        kind = np.where(has_pair, DecisionKind.LEADER, DecisionKind.FOLLOWER).astype(np.int8)
+        game = solve_pairs(obs, self.config)
+        kind = np.where(game.has_pair, DecisionKind.LEADER, DecisionKind.FOLLOWER).astype(np.int8)
         w_s, _ = assumed_style(np.asarray(obs.style, dtype=float))
-        return Decision(target_speed=target, kind=kind, a_causal=np.zeros(obs.shape),
+        return Decision(target_speed=game.target, kind=kind, a_causal=np.zeros(obs.shape),
                         p_imitation=np.full(obs.shape, np.nan),
                         diagnostics={"stackelberg_assumed_safety_weight": w_s})
