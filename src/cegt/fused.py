@@ -1,4 +1,5 @@
-"""The compiled step of CEGT and EGT: one call advances every run of a batch by up to BLOCK steps.
+"""The compiled step of CEGT, EGT and IDM/MOBIL: one call advances every run of a batch by up to
+BLOCK steps.
 
 `simulate.step` composes numpy functions and the policy's `decide`; each of its few hundred calls
 costs microseconds of dispatch, which at a few vehicles per run is most of the step. Here the same
@@ -10,8 +11,8 @@ the normal draws (kernels.normal_grid, one vectorised loop) and the imitation th
 (causal.imitation_threshold, the form of eq. 17 both paths decide with); the recorded P_imitation
 (numpy's tanh) is made afterwards.
 
-Used for CEGT and EGT when the kernels are on, the motion is the engine's own (not SUMO's) and the
-causal window never wraps within the run; everything else takes `simulate.step`.
+Used for CEGT, EGT and IDM/MOBIL when the kernels are on, the motion is the engine's own (not
+SUMO's) and the causal window never wraps within the run; everything else takes `simulate.step`.
 """
 
 from __future__ import annotations
@@ -23,21 +24,25 @@ from .config import Config
 from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of, numba
 from .policies.base import DecisionKind, trial_offsets
+from .policies.idm import _acceleration as _idm_acceleration
+from .policies.idm import _mobil_terms, idm_constants, mobil_constants
 from .random import Purpose
 from .simulate import reusable_empty
 
 ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
 IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
+IDM = int(DecisionKind.IDM)
 
 
 def supports(config: Config, policy, advance) -> bool:
     """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
     from .policies.cegt import CEGT
     from .policies.egt import EGT
+    from .policies.idm import IDMMobil
 
     window = config.causal.window
-    return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT)
+    return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT, IDMMobil)
             and (window == 0 or window > config.n_steps))
 
 
@@ -141,15 +146,18 @@ def _scratch_py(n, n_lanes, n_trials):
     vb = np.empty(n)  # this run's rows, copied (a view per run would be reference-counted)
     tgt = np.empty(n, dtype=np.int64)
     rew = np.empty(n)
+    a_idm = np.empty(n)  # IDM: every vehicle's acceleration now
+    moves = np.zeros(n, dtype=np.bool_)  # IDM: MOBIL's lane-change starts
     return (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts,
             a_c, imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, stack, values,
-            vb, tgt, rew)
+            vb, tgt, rew, a_idm, moves)
 
 
 _scratch = _jit(_scratch_py)
 
 
-def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, lane, target,
+def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, heads, runs, step, x,
+             v, lane, target,
              desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
              total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c, acc_c,
              out_f, out_i, out_r, scratch):
@@ -160,7 +168,9 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
     and per-run rows (ROW_FIELDS); `scratch` is _scratch's working space. CEGT (`is_cegt`):
     A_causal = cm * N + C_bar(t - 1) (eq. 16), N from `causal_noise`, and imitation where
     A_causal > threshold (causal.imitation_threshold); EGT: A_causal = 0 and imitation where
-    R < p_fixed. Imitators add `imitation_noise` (eq. 21).
+    R < p_fixed. Imitators add `imitation_noise` (eq. 21). IDM (`is_idm`, constants `idm_c`,
+    `mobil_c`; p_fixed NaN, the recorded P_imitation): target v + a dt (policies.idm._acceleration)
+    and MOBIL's lane-change starts (policies.idm._mobil_terms) in place of the gap-acceptance rule.
     """
     (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
      sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
@@ -172,7 +182,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
     count_after = step + 1
     (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts, a_c,
      imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, stack, values, vb, tgt,
-     rew) = scratch
+     rew, a_idm, moves) = scratch
     # This step's contact keys: appended to a list (rare), as an array grown in the loop would be
     # reference-counted on every run.
     found = numba.typed.List.empty_list(numba.types.int64)
@@ -229,6 +239,9 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
             if is_cegt:
                 a_c[i] = cm * causal_noise[b, i] + c_bar[b]
                 imitates[i] = a_c[i] > threshold[b, i]
+            elif is_idm:
+                a_c[i] = 0.0
+                imitates[i] = False
             else:
                 a_c[i] = 0.0
                 imitates[i] = _uniform_of(s_strategy, i, 0) < p_fixed
@@ -236,8 +249,20 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
         if any_imitating:
             _vicinity(s, by_s, rew, vicinity, period, imitates, best_j)
         v_sum = _pairwise_sum(vb, 0, n, stack, values)
+        if is_idm:
+            for i in range(n):
+                vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
+                a_idm[i] = _idm_acceleration(vb[i], gap[i], vl, idm_c)
+            for i in range(n):
+                moves[i] = False
+                if desired[b, i] != ln[i] and tgt[i] == ln[i]:
+                    moves[i] = _mobil_terms(i, s, vb, ln, tgt, desired[b], ldr, flw, gap, a_idm,
+                                            period, length, idm_c, mobil_c)[8]
         for i in range(n):
-            if imitates[i]:
+            if is_idm:
+                tv = vb[i] + a_idm[i] * dt
+                out_i[2, b, i] = IDM
+            elif imitates[i]:
                 tv = vb[best_j[i]] + sigma * imitation_noise[b, i]
                 out_i[2, b, i] = IMITATION
             else:
@@ -355,8 +380,14 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
         total_sum[b] = total_sum[b] + total
         c_bar[b] = c_bar_b
         out_r[0, b], out_r[1, b], out_r[2, b], out_r[3, b] = c_bar_b, e_causal, n_pairs, fresh
-        # 6. Lane-change starts (SPEC.md 6): both new gaps >= max(d_safe, time_gap * v).
+        # 6. Lane-change starts (SPEC.md 6): both new gaps >= max(d_safe, time_gap * v); MOBIL's.
         for i in range(n):
+            if is_idm:
+                if moves[i]:
+                    target[b, i] = ln[i] + (1 if desired[b, i] > ln[i] else -1)
+                    elapsed[b, i] = 0.0
+                    lane_changes[b, i] += 1
+                continue
             tg = target[b, i]
             if desired[b, i] != ln[i] and tg == ln[i] and (
                     _uniform_of(s_lane, i, 0) < lc_probability):
@@ -414,7 +445,8 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, step, x, v, la
 _step = _jit(_step_py)
 
 
-def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, lane, target,
+def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, heads, runs, first, x,
+              v, lane, target,
               desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
               total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c,
               acc_c, out_f, out_i, out_r, slots, at, ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
@@ -425,7 +457,8 @@ def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first, x, v, 
     scratch = _scratch(x.shape[1], n_lanes, offsets.size)
     for k in range(slots.size):
         f, i = out_f[slots[k]], out_i[slots[k]]
-        keys = _step(P, periodic, n_lanes, is_cegt, p_fixed, heads, runs, first + k, x, v, lane,
+        keys = _step(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, heads, runs,
+                     first + k, x, v, lane,
                      target, desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar,
                      c_low, c_high, total_sum, keys, causal_noise[k], threshold[k],
                      imitation_noise[k], offsets, pos_c, vel_c, acc_c, f, i, out_r[k], scratch)
@@ -443,6 +476,8 @@ class Loop:
     def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state):
         self.config, self.seed, self.runs = config, seed, runs
         self.cegt = policy.name == "cegt"
+        self.idm = policy.name == "idm"
+        self.idm_constants = idm_constants(config.idm), mobil_constants(config.mobil)
         b, n = state.shape
         self.params = _params(config, n)
         self.periodic = int(config.road.periodic)
@@ -491,7 +526,8 @@ class Loop:
         rows = np.empty((count, len(ROW_FIELDS), b))
         t = recorder.totals
         self.keys = _steps(self.params, self.periodic, self.n_lanes, self.cegt,
-                           float(c.evolution.p_imitation), self.heads, self.runs, self.step_index,
+                           np.nan if self.idm else float(c.evolution.p_imitation), self.idm,
+                           *self.idm_constants, self.heads, self.runs, self.step_index,
                            self.x, self.v, self.lane, self.target, self.desired, self.elapsed,
                            self.lane_changes, self.reward, self.cum_reward, self.leader,
                            self.moments, self.c_bar, self.c_low, self.c_high, self.total_sum,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import cegt
@@ -272,3 +273,32 @@ def test_integral_exponent_is_repeated_squaring():
     assert np.array_equal(idm.power(x, 1.0), x) and np.array_equal(idm.power(x, 0.0), np.ones_like(x))
     # Not integral: the C library's pow, within an ulp of numpy's (which may be SVML's).
     assert np.max(np.abs(idm.power(x, 2.5) - x ** 2.5) / np.spacing(x ** 2.5)) <= 1.0
+
+
+# ---------------------------------------------------------------- the compiled multi-step loop
+
+
+@pytest.mark.parametrize(("scenario", "overrides"), [
+    ("case2", []),  # MOBIL's change at the first step
+    ("case1", ["collision.d_safe=9", "vehicles.gap_low=1", "vehicles.gap_high=6"]),  # contacts
+    ("highway", ["vehicles.n_vehicles=300", "vehicles.lane_changers=[3, 150, 299]",
+                 "vehicles.target_lanes=[2, 0, 1]"]),  # sums > 128 values, sorts
+    ("ring", ["vehicles.n_vehicles=45", "road.length=750", "vehicles.lane_changers=[1, 40]",
+              "vehicles.target_lanes=[2, 0]"]),  # the seam, changes two lanes away
+])
+def test_compiled_loop_and_numpy_step_are_identical(monkeypatch, scenario, overrides):
+    """IDM/MOBIL runs in cegt.fused's compiled loop, with simulate.step's results bit for bit."""
+    from cegt import fused
+
+    config = cegt.resolve_config(scenario, "idm", overrides=overrides)
+    assert fused.supports(config, make_policy("idm", config), None)
+    kwargs = dict(policies="idm", runs=4, seed=9, duration=4.0, overrides=overrides)
+    monkeypatch.setenv("CEGT_KERNELS", "numpy")
+    numpy_step = cegt.simulate(scenario, **kwargs)
+    monkeypatch.setenv("CEGT_KERNELS", "numba")
+    compiled = cegt.simulate(scenario, **kwargs)
+    for name in ("trajectories", "runs", "vehicles", "steps"):
+        pd.testing.assert_frame_equal(getattr(numpy_step, name), getattr(compiled, name),
+                                      check_exact=True)
+    if scenario != "case1":
+        assert compiled.runs.lane_changes.sum() > 0

@@ -247,50 +247,67 @@ def _lane_neighbours_py(i, to, x, lane, target, period):
 _lane_neighbours = kernels._jit(_lane_neighbours_py, _nrt=False)
 
 
-def _mobil_py(x, v, lane, target, desired, leader, follower, gap, v_leader, a_now, period, length,
-              c, m, candidate, new_leader, new_follower, a_c_new, a_n, a_n_new, a_o, a_o_new,
-              incentive, change):
+def _mobil_terms_py(i, x, v, lane, target, desired, leader, follower, gap, a_now, period, length,
+                    c, m):
+    """MOBIL for candidate i of one run: (new leader, new follower, a~_c, a_n, a~_n, a_o, a~_o,
+    incentive, change).
+
+    `x` holds road positions (wrapped on a ring; period inf on an open road), `a_now` every
+    vehicle's IDM acceleration now; the leader's speed seen by i is v[leader[i]] (obs.v_leader).
+    The target lane is the adjacent lane toward the desired one.
+    """
+    to = lane[i] + (1 if desired[i] > lane[i] else -1)
+    ahead, behind = _lane_neighbours(i, to, x, lane, target, period)
+    # The changer behind its new leader.
+    if ahead >= 0:
+        a_c_new = _acceleration(v[i], _spacing(x[i], x[ahead], period) - length, v[ahead], c)
+    else:
+        a_c_new = _acceleration(v[i], np.inf, 0.0, c)
+    # The new follower behind the changer, if the changer would be nearer than its leader.
+    a_n = a_n_new = 0.0
+    if behind >= 0:
+        a_n = a_n_new = a_now[behind]
+        gap_n = _spacing(x[behind], x[i], period) - length
+        if gap_n < gap[behind]:
+            a_n_new = _acceleration(v[behind], gap_n, v[i], c)
+    # The old follower, who then follows the changer's old leader (or a free road). (On a ring
+    # the old leader can be the old follower itself; it then has the lane to itself.)
+    a_o = a_o_new = 0.0
+    o, up = follower[i], leader[i]
+    if o >= 0 and leader[o] == i:
+        a_o = a_now[o]
+        gap_o = _spacing(x[o], x[up], period) - length if (up >= 0 and up != o) else np.inf
+        a_o_new = _acceleration(v[o], gap_o, v[up] if up >= 0 else 0.0, c)
+    incentive = _mobil_incentive(a_now[i], a_c_new, a_n, a_n_new, a_o, a_o_new, m)
+    return (ahead, behind, a_c_new, a_n, a_n_new, a_o, a_o_new, incentive,
+            _mobil_decision(incentive, a_n_new, m))
+
+
+_mobil_terms = kernels._jit(_mobil_terms_py, _nrt=False)
+
+
+def _mobil_py(x, v, lane, target, desired, leader, follower, gap, a_now, period, length, c, m,
+              candidate, new_leader, new_follower, a_c_new, a_n, a_n_new, a_o, a_o_new, incentive,
+              change):
     """MOBIL's terms and decision for every vehicle of every run (see `mobil`), into the outputs.
 
-    `x` holds road positions (wrapped on a ring). Vehicles that are not candidates get 0 and -1.
+    Vehicles that are not candidates get 0 and -1.
     """
     b_runs, n = x.shape
     for b in range(b_runs):
         for i in range(n):
             wants = desired[b, i] != lane[b, i] and target[b, i] == lane[b, i]
             candidate[b, i] = wants
-            new_leader[b, i], new_follower[b, i] = -1, -1
-            a_c_new[b, i] = a_n[b, i] = a_n_new[b, i] = a_o[b, i] = a_o_new[b, i] = 0.0
-            incentive[b, i] = 0.0
-            change[b, i] = False
-            if not wants:
-                continue
-            to = lane[b, i] + (1 if desired[b, i] > lane[b, i] else -1)
-            ahead, behind = _lane_neighbours(i, to, x[b], lane[b], target[b], period)
-            new_leader[b, i], new_follower[b, i] = ahead, behind
-            # The changer behind its new leader.
-            if ahead >= 0:
-                a_c_new[b, i] = _acceleration(v[b, i], _spacing(x[b, i], x[b, ahead], period)
-                                              - length, v[b, ahead], c)
+            if wants:
+                (new_leader[b, i], new_follower[b, i], a_c_new[b, i], a_n[b, i], a_n_new[b, i],
+                 a_o[b, i], a_o_new[b, i], incentive[b, i], change[b, i]) = _mobil_terms(
+                    i, x[b], v[b], lane[b], target[b], desired[b], leader[b], follower[b], gap[b],
+                    a_now[b], period, length, c, m)
             else:
-                a_c_new[b, i] = _acceleration(v[b, i], np.inf, 0.0, c)
-            # The new follower behind the changer, if the changer would be nearer than its leader.
-            if behind >= 0:
-                a_n[b, i] = a_n_new[b, i] = a_now[b, behind]
-                gap_n = _spacing(x[b, behind], x[b, i], period) - length
-                if gap_n < gap[b, behind]:
-                    a_n_new[b, i] = _acceleration(v[b, behind], gap_n, v[b, i], c)
-            # The old follower, who then follows the changer's old leader (or a free road). (On
-            # a ring the old leader can be the old follower itself; it then has the lane to itself.)
-            o, up = follower[b, i], leader[b, i]
-            if o >= 0 and leader[b, o] == i:
-                a_o[b, i] = a_now[b, o]
-                gap_o = _spacing(x[b, o], x[b, up], period) - length if (up >= 0 and up != o) \
-                    else np.inf
-                a_o_new[b, i] = _acceleration(v[b, o], gap_o, v_leader[b, i], c)
-            incentive[b, i] = _mobil_incentive(a_now[b, i], a_c_new[b, i], a_n[b, i],
-                                               a_n_new[b, i], a_o[b, i], a_o_new[b, i], m)
-            change[b, i] = _mobil_decision(incentive[b, i], a_n_new[b, i], m)
+                new_leader[b, i], new_follower[b, i] = -1, -1
+                a_c_new[b, i] = a_n[b, i] = a_n_new[b, i] = a_o[b, i] = a_o_new[b, i] = 0.0
+                incentive[b, i] = 0.0
+                change[b, i] = False
 
 
 _mobil = kernels._jit(_mobil_py, _nrt=False)
@@ -319,7 +336,8 @@ def mobil(obs: Observation, config: Config, a_now: np.ndarray) -> MobilTerms:
 
     `a_now` (B, N) is every vehicle's IDM acceleration in the current situation. The neighbours in
     the target lane are those of `road.lane_neighbours` (`_lane_neighbours`); the old ones are
-    `obs.leader`/`obs.follower` (a non-changing vehicle occupies one lane).
+    `obs.leader`/`obs.follower` (a non-changing vehicle occupies one lane), and the old leader's
+    speed is obs.v_leader = obs.v[obs.leader] (0 for none), as the simulator observes it.
     """
     b, n = obs.shape
     period = float(config.road.length) if config.road.periodic else np.inf
@@ -331,7 +349,7 @@ def mobil(obs: Observation, config: Config, a_now: np.ndarray) -> MobilTerms:
     _mobil(*(np.ascontiguousarray(a, dtype=np.float64) for a in (x, obs.v)),
            *(np.ascontiguousarray(a, dtype=np.int64) for a in (
                obs.lane, obs.target_lane, obs.desired_lane, obs.leader, obs.follower)),
-           *(np.ascontiguousarray(a, dtype=np.float64) for a in (obs.gap, obs.v_leader)), a_now,
+           np.ascontiguousarray(obs.gap, dtype=np.float64), a_now,
            period, float(config.vehicles.length), idm_constants(config.idm),
            mobil_constants(config.mobil), flags[0], *ints, *floats, flags[1])
     a_c_new, a_n, a_n_new, a_o, a_o_new, incentive = floats

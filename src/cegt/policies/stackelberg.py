@@ -86,9 +86,10 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v_lead
     (rest + a + c) / n. Where f follows i and no mean speed on the lattice is <= 0, it is the
     lattice form U_f = T_gap[k_a - k_c] + c * T_eff[k_a + k_c] (`lattice`), scanned by increasing
     k (rank[q] is the grid index of the trial of k = q - k_max) so that the tables are read in
-    order and every leader trial's running maximum is independent of the others'. Otherwise (f follows another vehicle, whose
-    current speed it then reacts to, or some mean speed is 0) `_payoff` cell by cell (`direct`,
-    also forced by the caller). -inf for the follower's infeasible trials; u and scratch hold K.
+    order and every leader trial's running maximum is independent of the others'. Otherwise (f
+    follows another vehicle, whose current speed it then reacts to, or some mean speed is 0)
+    `_payoff` cell by cell (`direct`, also forced by the caller). -inf for the follower's
+    infeasible trials; u and scratch hold K.
     """
     size = trials.shape[1]
     v_i, v_f = trials[i, 0], trials[f, 0]  # index 0 is offset 0: the current speeds
