@@ -105,6 +105,19 @@ def trial_grid(obs: Observation, config: Config) -> tuple[np.ndarray, np.ndarray
     return trials, feasible
 
 
+def _fill_grid_py(v, offsets, v_min, v_max, trials, feasible):
+    """One run's trial grid (eq. 23-24) in place: trials[i, k] = v[i] + offsets[k] and whether it
+    lies in [v_min, v_max] (`trial_grid`)."""
+    for i in range(v.size):
+        for k in range(offsets.size):
+            t = v[i] + offsets[k]
+            trials[i, k] = t
+            feasible[i, k] = t >= v_min and t <= v_max
+
+
+_fill_grid = kernels._jit(_fill_grid_py, _nrt=False)
+
+
 def _responses_py(trials, feasible, choice, profile, leader, gap, n, c, u, new, stack, values):
     """One round of simultaneous best responses in one run: every player's best trial against
     `profile` (others' choices), switching (into `new`) only for a gain > GAIN_TOL; returns the
@@ -147,11 +160,7 @@ def _solve_py(v, leader, gap, offsets, v_min, v_max, max_iterations, c, choice, 
     u = np.empty(size)
     stack, values = kernels.pairwise_scratch()
     for b in range(b_runs):
-        for i in range(n):
-            for k in range(size):
-                t = v[b, i] + offsets[k]
-                trials[i, k] = t
-                feasible[i, k] = t >= v_min and t <= v_max
+        _fill_grid(v[b], offsets, v_min, v_max, trials, feasible)
         mine = choice[b]
         mine[:] = 0  # index 0 of the grid is offset 0: keep the current speed
         done, rounds, most = False, 0, np.inf

@@ -36,7 +36,7 @@ from .. import kernels
 from ..config import Config
 from ..random import Draws
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
-from .nash import _argmax, _payoff, payoff_constants, trial_grid
+from .nash import _argmax, _fill_grid, _payoff, payoff_constants, trial_grid
 
 __all__ = ["PairGame", "Stackelberg", "assumed_style", "lattice", "solve_pairs", "trial_grid"]
 
@@ -157,11 +157,7 @@ def _solve_py(v, leader, follower, gap, v_leader, w_s, offsets, v_min, v_max, sh
         rank[k[j] + k_max] = j
     stack, values = kernels.pairwise_scratch()
     for b in range(b_runs):
-        for i in range(n):
-            for j in range(size):
-                t = v[b, i] + offsets[j]
-                trials[i, j] = t
-                feasible[i, j] = t >= v_min and t <= v_max
+        _fill_grid(v[b], offsets, v_min, v_max, trials, feasible)
         total = kernels._pairwise_sum(v[b], 0, n, stack, values)
         for i in range(n):
             f = follower[b, i]
