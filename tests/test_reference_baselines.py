@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import cegt
 from cegt.config import Config
-from cegt.policies import Observation, make_policy
+from cegt.policies import Observation, make_policy, stackelberg
 from cegt.random import Draws
 from cegt.road import gather, neighbours, period_of
 from cegt.simulate import BatchResult, simulate_batch
@@ -113,16 +113,20 @@ def situations(draw):
                 dyn.v_max)
     spots = st.one_of(st.sampled_from([0.0, 5.0, 10.0]), _f(0.0, 150.0))
     x = np.array([[draw(spots) for _ in range(n)] for _ in range(b)])
-    period = period_of(config.road)
-    nb = neighbours(x, lane, target, config.vehicles.length, period)
     style = np.array([draw(_f(-1.5, 1.5)) for _ in range(b)])
-    obs = Observation(
+    return config, observation(config, x, v, lane, target, desired, style)
+
+
+def observation(config: Config, x, v, lane, target, desired, style) -> Observation:
+    """What the simulator shows a policy: neighbours found as it finds them."""
+    b, n = x.shape
+    nb = neighbours(x, lane, target, config.vehicles.length, period_of(config.road))
+    return Observation(
         x=x, v=v, y=lane * config.road.lane_width, lane=lane, target_lane=target,
         desired_lane=desired, leader=nb.leader, follower=nb.follower, gap=nb.gap,
         gap_behind=nb.gap_behind, v_leader=np.where(nb.leader >= 0, gather(v, nb.leader), 0.0),
         previous_reward=np.zeros((b, n)), c_bar=np.zeros(b), cooperation=np.zeros((b, n)),
         style=style)
-    return config, obs
 
 
 @settings(max_examples=3 * EXAMPLES, **SETTINGS)
@@ -206,3 +210,40 @@ def test_nash_reference_reports_non_convergence():
     assert solved.max_gain > ref.GAIN_TOL
     check_decisions(config, "nash", obs)
 
+
+
+def check_predicted_reactions(config: Config, obs: Observation) -> None:
+    """The follower reactions the leaders predict (not visible in the targets when the leader's
+    choice is insensitive to them) equal the reference's, pair by pair."""
+    game = stackelberg.solve_pairs(obs, config)
+    for b in range(obs.shape[0]):
+        want = ref.stackelberg_run(ref.run_of(obs, b), config)
+        got = [float(p) if lead else None for p, lead in
+               zip(game.predicted_follower[b], game.has_pair[b], strict=True)]
+        assert [p is None for p in got] == [p is None for p in want.predicted]
+        assert_close([np.nan if p is None else p for p in got],
+                     [np.nan if p is None else p for p in want.predicted], "predicted follower")
+
+
+@settings(max_examples=EXAMPLES, **SETTINGS)
+@given(situation=situations())
+def test_stackelberg_predicted_reactions_match_reference(situation):
+    check_predicted_reactions(*situation)
+
+
+def test_stackelberg_predicted_reactions_of_lane_changers_match_reference():
+    """Two lanes, a third of the vehicles changing: followers that follow a vehicle of their
+    other lane (the pair's cell-by-cell path) and runs at rest among them."""
+    rng = np.random.default_rng(6)
+    b, n = 12, 6
+    lane = rng.integers(0, 2, (b, n))
+    target = np.where(rng.uniform(size=(b, n)) < 0.3, 1 - lane, lane)
+    x = np.cumsum(5 + rng.uniform(0.5, 20, (b, n)), axis=1)
+    v = np.where(rng.uniform(size=(b, n)) < 0.2, 0.0, rng.uniform(0, 30, (b, n)))
+    v[0] = 0.0
+    config = Config()
+    obs = observation(config, x, v, lane, target, target, rng.normal(0, 0.3, b))
+    follows_me = gather(obs.leader, obs.follower, fill=-1) == np.arange(n)
+    assert ((obs.follower >= 0) & ~follows_me).sum() >= 3
+    check_predicted_reactions(config, obs)
+    check_decisions(config, "stackelberg", obs)
