@@ -26,6 +26,7 @@ from cegt.road import gather, neighbours, period_of
 from cegt.simulate import BatchResult, simulate_batch
 
 from . import reference_baselines as ref
+from .policies.test_stackelberg import changing_lanes
 from .test_reference import assert_close, scenarios, with_
 
 POLICIES = ("nash", "stackelberg", "idm")
@@ -234,15 +235,8 @@ def test_stackelberg_predicted_reactions_match_reference(situation):
 def test_stackelberg_predicted_reactions_of_lane_changers_match_reference():
     """Two lanes, a third of the vehicles changing: followers that follow a vehicle of their
     other lane (the pair's cell-by-cell path) and runs at rest among them."""
-    rng = np.random.default_rng(6)
-    b, n = 12, 6
-    lane = rng.integers(0, 2, (b, n))
-    target = np.where(rng.uniform(size=(b, n)) < 0.3, 1 - lane, lane)
-    x = np.cumsum(5 + rng.uniform(0.5, 20, (b, n)), axis=1)
-    v = np.where(rng.uniform(size=(b, n)) < 0.2, 0.0, rng.uniform(0, 30, (b, n)))
-    v[0] = 0.0
-    config = Config()
-    obs = observation(config, x, v, lane, target, target, rng.normal(0, 0.3, b))
+    config, obs = Config(), changing_lanes()
+    n = obs.shape[1]
     follows_me = gather(obs.leader, obs.follower, fill=-1) == np.arange(n)
     assert ((obs.follower >= 0) & ~follows_me).sum() >= 3
     check_predicted_reactions(config, obs)

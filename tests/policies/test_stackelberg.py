@@ -183,18 +183,25 @@ def test_simulation_runs_with_style_errors():
     assert results.config.stackelberg.style_error == 0.3
 
 
-def test_lattice_evaluation_matches_the_cell_by_cell_formula():
-    """The lattice evaluation of the follower's payoffs gives the reactions and leader payoffs
-    of the direct one, lane changers (who may follow a vehicle of their other lane) and stopped
-    runs included."""
+def changing_lanes() -> Observation:
+    """12 runs of 6 vehicles on two lanes, a third of them changing (so some followers follow a
+    vehicle of their other lane), one run at rest (mean speeds of 0 in some cells)."""
     rng = np.random.default_rng(6)
     b, n = 12, 6
     lane = rng.integers(0, 2, (b, n))
     target = np.where(rng.uniform(size=(b, n)) < 0.3, 1 - lane, lane)
     x = np.cumsum(5 + rng.uniform(0.5, 20, (b, n)), axis=1)
     v = np.where(rng.uniform(size=(b, n)) < 0.2, 0.0, rng.uniform(0, 30, (b, n)))
-    v[0] = 0.0  # a run at rest: mean speeds of 0 in some cells
-    obs = make_obs(x, v, lane=lane, target=target, style=rng.normal(0, 0.3, b))
+    v[0] = 0.0
+    return make_obs(x, v, lane=lane, target=target, style=rng.normal(0, 0.3, b))
+
+
+def test_lattice_evaluation_matches_the_cell_by_cell_formula():
+    """The lattice evaluation of the follower's payoffs gives the reactions and leader payoffs
+    of the direct one, lane changers (who may follow a vehicle of their other lane) and stopped
+    runs included."""
+    obs = changing_lanes()
+    n = obs.shape[1]
     config = Config()
     game = st.solve_pairs(obs, config)
     direct = st.solve_pairs(obs, config, direct=True)
