@@ -26,9 +26,8 @@ from .kernels import _jit, _run_stream, _uniform_of, numba
 from .policies.base import DecisionKind, trial_offsets
 from .policies.cegt import CEGT
 from .policies.egt import EGT
-from .policies.idm import IDMMobil
+from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
-from .policies.idm import _mobil_terms, idm_constants, mobil_constants
 from .random import Purpose
 from .storage import POOL
 
