@@ -13,7 +13,7 @@ from cegt.policies import make_policy
 from cegt.simulate import simulate_batch
 
 from . import reference as ref
-from .test_reference import with_
+from .conftest import with_
 
 
 def feed(samples_p, samples_r, window=0):

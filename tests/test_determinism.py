@@ -15,7 +15,7 @@ from cegt.policies.base import REGISTRY, make_policy
 from cegt.results import TABLES
 from cegt.state import initial_state
 
-from .test_reference import with_
+from .conftest import with_
 
 SCENARIO = "case2"
 DURATION = 2.0

@@ -11,14 +11,10 @@ from cegt import dynamics, metrics, road
 from cegt.dynamics import Pairs
 
 from . import reference as ref
+from .conftest import as_set
 
 INF = math.inf
 D_SAFE, LAT = 5.0, 3.5
-
-
-def as_set(pairs: Pairs) -> set[tuple[int, int, int]]:
-    return set(zip(pairs.run.tolist(), pairs.follower.tolist(), pairs.leader.tolist(),
-                   strict=True))
 
 
 def pairs_of(rows) -> Pairs:

@@ -30,6 +30,8 @@ import cegt.results
 from cegt.cli import main
 from cegt.results import ResultsError, load_results, verify
 
+from .conftest import file_contents
+
 ARGS = ["--quick", "--runs-collisions", "4", "--runs-curves", "2", "--quiet"]
 
 
@@ -281,11 +283,6 @@ def _one_line_error(capsys, *fragments: str) -> str:
     return err
 
 
-def _tree(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file()}
-
-
 def test_full_disk_during_paper_keeps_finished_experiments_then_resumes(disk, capsys, reference):
     """The disk fills while the experiments are saved: exit 2 with one line, every experiment that
     looks finished verifies, the one being written does not look finished, no temporary is left;
@@ -313,13 +310,13 @@ def test_full_disk_during_paper_keeps_finished_experiments_then_resumes(disk, ca
         assert _finished(out)[name] == written, name
     assert _outputs(out) == reference
 
-    before = _tree(out)
+    before = file_contents(out)
     d.read_only()
     assert main(["paper", "--out", str(out), *ARGS]) == 2
     _one_line_error(capsys, "not writable")
     assert main(["report", str(out), "--quiet"]) == 2
     _one_line_error(capsys, "Read-only file system", "choose a writable folder")
-    assert _tree(out) == before
+    assert file_contents(out) == before
     verify(out)
 
 
@@ -340,14 +337,14 @@ def test_read_only_folder_simulate_and_animate_are_one_line_and_change_nothing(d
     sim = d.path / "s"
     assert main(["simulate", "--scenario", "case1", "--runs", "2", "--duration", "1", "--quiet",
                  "--out", str(sim)]) == 0
-    before = _tree(d.path)
+    before = file_contents(d.path)
     d.read_only()
     assert main(["simulate", "--runs", "1", "--duration", "1", "--quiet", "--out",
                  str(sim)]) == 2
     _one_line_error(capsys, "not writable")
     assert main(["animate", str(sim), "-o", str(d.path / "run.gif")]) == 2
     _one_line_error(capsys, "Read-only file system", "choose a writable folder")
-    assert _tree(d.path) == before
+    assert file_contents(d.path) == before
     cegt.load_results(sim)
 
 

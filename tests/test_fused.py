@@ -23,37 +23,34 @@ CASES = [
 ]
 
 
-def _both(monkeypatch, scenario, overrides, **kw):
-    kwargs = dict(policies="cegt,egt", runs=4, seed=9, duration=3.0, overrides=overrides) | kw
-    monkeypatch.setenv("CEGT_KERNELS", "numpy")
-    a = cegt.simulate(scenario, **kwargs)
-    monkeypatch.setenv("CEGT_KERNELS", "numba")
-    return a, cegt.simulate(scenario, **kwargs)
+def _both(engine_paths, scenario, overrides):
+    return engine_paths.both(cegt.simulate, scenario, policies="cegt,egt", runs=4, seed=9,
+                             duration=3.0, overrides=overrides)
 
 
 @pytest.mark.parametrize(("scenario", "overrides"), CASES)
-def test_compiled_and_numpy_steps_are_identical(monkeypatch, scenario, overrides):
+def test_compiled_and_numpy_steps_are_identical(engine_paths, scenario, overrides):
     config = resolve_config(scenario, "cegt", overrides=overrides)
     assert fused.supports(config, make_policy("cegt", config), None)
-    a, b = _both(monkeypatch, scenario, overrides)
+    a, b = _both(engine_paths, scenario, overrides)
     for name in ("trajectories", "runs", "vehicles", "steps"):
         pd.testing.assert_frame_equal(getattr(a, name), getattr(b, name), check_exact=True)
 
 
-def test_the_cases_exercise_what_they_name(monkeypatch):
-    _, collide = _both(monkeypatch, *CASES[2])
+def test_the_cases_exercise_what_they_name(engine_paths):
+    _, collide = _both(engine_paths, *CASES[2])
     assert collide.runs.collisions.sum() > 0
-    _, change = _both(monkeypatch, *CASES[0])
+    _, change = _both(engine_paths, *CASES[0])
     assert change.runs.lane_changes.sum() > 0
 
 
-def test_what_the_compiled_step_does_not_cover_takes_the_numpy_step(monkeypatch):
+def test_what_the_compiled_step_does_not_cover_takes_the_numpy_step(engine_paths):
     config = resolve_config("case1", "cegt", overrides=["causal.window=20"])  # wraps in the run
     assert not fused.supports(config, make_policy("cegt", config), None)
     assert not fused.supports(config, make_policy("idm", config), None)
     base = resolve_config("case1", "cegt")
     assert not fused.supports(base, make_policy("cegt", base), lambda state: state)
-    a, b = _both(monkeypatch, "case1", ["causal.window=20"])
+    a, b = _both(engine_paths, "case1", ["causal.window=20"])
     pd.testing.assert_frame_equal(a.trajectories, b.trajectories, check_exact=True)
 
 

@@ -17,12 +17,9 @@ from cegt.cli import main
 from cegt.experiments.paper import Experiment, run_all
 from cegt.results import ResultsError, inside, verify
 
+from .conftest import file_contents
+
 PACKAGE = Path(cegt.__file__).parent
-
-
-def _files(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file()}
 
 
 # ---------------------------------------------------------------- determinism
@@ -37,7 +34,7 @@ def test_run_batchings_give_identical_files(tmp_path):
     for batch in (None, "1", "2", "5"):
         out = tmp_path / f"b{batch}"
         assert main([*args, "--out", str(out), *(["--batch-size", batch] if batch else [])]) == 0
-        outputs.append(_files(out))
+        outputs.append(file_contents(out))
     assert all(o == outputs[0] for o in outputs[1:])
     assert set(outputs[0]) == {"config.toml", "manifest.json", "runs.parquet", "steps.parquet",
                                "trajectories.parquet", "vehicles.parquet"}

@@ -13,7 +13,7 @@ from cegt.random import Draws, Purpose, normal, uniform
 pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba is not installed")
 
 
-def test_mutation_kernel_equals_numpy_scoring(monkeypatch):
+def test_mutation_kernel_equals_numpy_scoring(engine_paths):
     from cegt.config import Config
     from cegt.policies import cegt as cegt_policy
     from cegt.policies.base import Observation
@@ -34,13 +34,11 @@ def test_mutation_kernel_equals_numpy_scoring(monkeypatch):
                           c_bar=np.zeros(b), cooperation=rng.normal(0, 5, (b, n)),
                           style=np.zeros(b))
         a = rng.normal(0, 0.1, (b, n))
-        monkeypatch.setenv("CEGT_KERNELS", "numpy")
-        expected = cegt_policy.mutate(obs, config, a)
-        monkeypatch.setenv("CEGT_KERNELS", "numba")
-        assert np.array_equal(cegt_policy.mutate(obs, config, a), expected)
+        expected, got = engine_paths.both(cegt_policy.mutate, obs, config, a)
+        assert np.array_equal(got, expected)
 
 
-def test_neighbour_kernel_equals_numpy_with_ties_and_lane_changes(monkeypatch):
+def test_neighbour_kernel_equals_numpy_with_ties_and_lane_changes(engine_paths):
     rng = np.random.default_rng(1)
     for _ in range(200):
         b, n, lanes = rng.integers(1, 4), rng.integers(1, 25), rng.integers(1, 4)
@@ -50,10 +48,7 @@ def test_neighbour_kernel_equals_numpy_with_ties_and_lane_changes(monkeypatch):
         lane = rng.integers(0, lanes, (b, n))
         step = rng.choice([-1, 1], (b, n))
         target = np.where(rng.random((b, n)) < 0.3, np.clip(lane + step, 0, lanes - 1), lane)
-        monkeypatch.setenv("CEGT_KERNELS", "numpy")
-        a = road.neighbours(x, lane, target, 5.0)
-        monkeypatch.setenv("CEGT_KERNELS", "numba")
-        c = road.neighbours(x, lane, target, 5.0)
+        a, c = engine_paths.both(road.neighbours, x, lane, target, 5.0)
         for name in ("leader", "follower", "gap", "gap_behind"):
             assert np.array_equal(getattr(a, name), getattr(c, name)), name
 
@@ -69,19 +64,16 @@ def test_random_kernel_equals_the_hash():
 
 
 @pytest.mark.parametrize("scenario", ["case1", "case2", "case2-paper", "highway"])
-def test_whole_runs_are_identical_with_and_without_kernels(monkeypatch, scenario):
+def test_whole_runs_are_identical_with_and_without_kernels(engine_paths, scenario):
     kwargs = dict(policies="cegt,egt", runs=6, seed=5, duration=3.0)
     if scenario == "highway":
         kwargs["overrides"] = ["vehicles.n_vehicles=90", "vehicles.density=40"]
-    monkeypatch.setenv("CEGT_KERNELS", "numpy")
-    a = cegt.simulate(scenario, **kwargs)
-    monkeypatch.setenv("CEGT_KERNELS", "numba")
-    b = cegt.simulate(scenario, **kwargs)
+    a, b = engine_paths.both(cegt.simulate, scenario, **kwargs)
     pd.testing.assert_frame_equal(a.trajectories, b.trajectories, check_exact=True)
     pd.testing.assert_frame_equal(a.runs, b.runs, check_exact=True)
 
 
-def test_vicinity_kernel_equals_both_numpy_paths(monkeypatch):
+def test_vicinity_kernel_equals_both_numpy_paths(engine_paths):
     from cegt.policies import cegt as cegt_policy
 
     rng = np.random.default_rng(2)
@@ -89,16 +81,14 @@ def test_vicinity_kernel_equals_both_numpy_paths(monkeypatch):
         for _ in range(10):
             x = rng.uniform(0, 400, (3, n))
             reward = rng.integers(-3, 3, (3, n)).astype(float)  # many ties
-            monkeypatch.setenv("CEGT_KERNELS", "numpy")
-            expected = cegt_policy.best_in_vicinity(x, reward, 50.0)
-            monkeypatch.setenv("CEGT_KERNELS", "numba")
-            assert np.array_equal(cegt_policy.best_in_vicinity(x, reward, 50.0), expected)
+            expected, got = engine_paths.both(cegt_policy.best_in_vicinity, x, reward, 50.0)
+            assert np.array_equal(got, expected)
 
 
 # ---------------------------------------------------------------- the ring road (road.periodic)
 
 
-def test_ring_neighbour_kernel_equals_numpy_with_ties_and_lane_changes(monkeypatch):
+def test_ring_neighbour_kernel_equals_numpy_with_ties_and_lane_changes(engine_paths):
     rng = np.random.default_rng(3)
     for _ in range(200):
         b, n, lanes = rng.integers(1, 4), rng.integers(1, 25), rng.integers(1, 4)
@@ -109,15 +99,12 @@ def test_ring_neighbour_kernel_equals_numpy_with_ties_and_lane_changes(monkeypat
         lane = rng.integers(0, lanes, (b, n))
         step = rng.choice([-1, 1], (b, n))
         target = np.where(rng.random((b, n)) < 0.3, np.clip(lane + step, 0, lanes - 1), lane)
-        monkeypatch.setenv("CEGT_KERNELS", "numpy")
-        a = road.neighbours(x, lane, target, 5.0, period)
-        monkeypatch.setenv("CEGT_KERNELS", "numba")
-        c = road.neighbours(x, lane, target, 5.0, period)
+        a, c = engine_paths.both(road.neighbours, x, lane, target, 5.0, period)
         for name in ("leader", "follower", "gap", "gap_behind"):
             assert np.array_equal(getattr(a, name), getattr(c, name)), name
 
 
-def test_ring_vicinity_kernel_equals_both_numpy_paths(monkeypatch):
+def test_ring_vicinity_kernel_equals_both_numpy_paths(monkeypatch, engine_paths):
     from cegt.policies import cegt as cegt_policy
 
     rng = np.random.default_rng(4)
@@ -127,27 +114,22 @@ def test_ring_vicinity_kernel_equals_both_numpy_paths(monkeypatch):
             if n > 2:
                 x[:, :2] = [0.0, period]  # the same road position, a lap apart
             reward = rng.integers(-3, 3, (3, n)).astype(float)  # many ties
-            monkeypatch.setenv("CEGT_KERNELS", "numpy")
-            expected = cegt_policy.best_in_vicinity(x, reward, 50.0, period)
-            monkeypatch.setattr(cegt_policy, "_DENSE_LIMIT", 0 if n <= 64 else 10**6)
-            other = cegt_policy.best_in_vicinity(x, reward, 50.0, period)  # the other path
-            monkeypatch.undo()
-            monkeypatch.setenv("CEGT_KERNELS", "numba")
+            expected, got = engine_paths.both(cegt_policy.best_in_vicinity, x, reward, 50.0, period)
+            with engine_paths.on("numpy"), monkeypatch.context() as m:
+                m.setattr(cegt_policy, "_DENSE_LIMIT", 0 if n <= 64 else 10**6)
+                other = cegt_policy.best_in_vicinity(x, reward, 50.0, period)  # the other path
             assert np.array_equal(other, expected)
-            assert np.array_equal(cegt_policy.best_in_vicinity(x, reward, 50.0, period), expected)
+            assert np.array_equal(got, expected)
 
 
 @pytest.mark.parametrize("n", [24, 90])
-def test_whole_ring_runs_are_identical_with_and_without_kernels(monkeypatch, n):
+def test_whole_ring_runs_are_identical_with_and_without_kernels(engine_paths, n):
     from cegt.config import ring_length
 
     kwargs = dict(policies="cegt,egt,nash,stackelberg,idm", runs=3, seed=5, duration=3.0,
                   overrides=[f"vehicles.n_vehicles={n}", "vehicles.density=45",
                              f"road.length={ring_length(n, 3, 45.0)!r}",
                              "vehicles.lane_changers=[1, 4]", "vehicles.target_lanes=[2, 0]"])
-    monkeypatch.setenv("CEGT_KERNELS", "numpy")
-    a = cegt.simulate("ring", **kwargs)
-    monkeypatch.setenv("CEGT_KERNELS", "numba")
-    b = cegt.simulate("ring", **kwargs)
+    a, b = engine_paths.both(cegt.simulate, "ring", **kwargs)
     pd.testing.assert_frame_equal(a.trajectories, b.trajectories, check_exact=True)
     pd.testing.assert_frame_equal(a.runs, b.runs, check_exact=True)

@@ -12,7 +12,7 @@ from cegt import lanechange
 from cegt.policies import make_policy
 from cegt.simulate import simulate_batch
 
-from .test_reference import with_
+from .conftest import with_
 
 P = np.polynomial.Polynomial
 

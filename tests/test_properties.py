@@ -17,11 +17,7 @@ from cegt.policies import make_policy
 from cegt.simulate import simulate_batch
 
 from . import reference as ref
-from .test_reference import with_
-
-
-def _f(lo, hi):
-    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+from .conftest import finite, with_
 
 
 @st.composite
@@ -48,26 +44,26 @@ def configs(draw):
                                                  if 0 <= t < n_lanes])))
     dt = draw(st.sampled_from([0.05, 0.1, 0.25]))
     v_min = draw(st.sampled_from([0.0, 3.0]))
-    v_max = draw(_f(v_min + 1.0, 40.0))
-    v_lo, v_hi = sorted((draw(_f(0, 30)), draw(_f(0, 30))))
-    g_lo, g_hi = sorted((draw(_f(0, 25)), draw(_f(0, 25))))
+    v_max = draw(finite(v_min + 1.0, 40.0))
+    v_lo, v_hi = sorted((draw(finite(0, 30)), draw(finite(0, 30))))
+    g_lo, g_hi = sorted((draw(finite(0, 25)), draw(finite(0, 25))))
     paper = name.endswith("paper")
     return with_(
         base,
         road=dict(n_lanes=n_lanes),
         vehicles=dict(n_vehicles=n, placement="density" if density else "platoon",
-                      density=draw(_f(10, 120)), speed_low=v_lo, speed_high=v_hi, gap_low=g_lo,
+                      density=draw(finite(10, 120)), speed_low=v_lo, speed_high=v_hi, gap_low=g_lo,
                       gap_high=g_hi, initial_lanes=initial, lane_changers=tuple(changers),
                       target_lanes=tuple(targets)),
         dynamics=dict(dt=dt, duration=draw(st.integers(10, 50)) * dt, v_min=v_min, v_max=v_max,
-                      a_min=-math.inf if paper else -draw(_f(0, 9)),
-                      a_max=math.inf if paper else draw(_f(0, 5))),
+                      a_min=-math.inf if paper else -draw(finite(0, 9)),
+                      a_max=math.inf if paper else draw(finite(0, 5))),
         rewards=dict(collision_penalty=draw(st.sampled_from([-100.0, -300.0, 0.0])),
-                     safety_horizon=dt if paper else draw(_f(0.1, 2.0))),
-        causal=dict(window=draw(st.sampled_from([0, 4])), w_c=draw(_f(0, 1))),
+                     safety_horizon=dt if paper else draw(finite(0.1, 2.0))),
+        causal=dict(window=draw(st.sampled_from([0, 4])), w_c=draw(finite(0, 1))),
         lane_change=dict(probability=draw(st.sampled_from([0.1, 1.0])),
-                         duration=draw(_f(0.5, 5.0)), time_gap=draw(_f(0, 1.5))),
-        collision=dict(d_safe=draw(_f(3, 8)), slowdown=draw(_f(0.5, 1.0))),
+                         duration=draw(finite(0.5, 5.0)), time_gap=draw(finite(0, 1.5))),
+        collision=dict(d_safe=draw(finite(3, 8)), slowdown=draw(finite(0.5, 1.0))),
     )
 
 

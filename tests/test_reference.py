@@ -9,8 +9,6 @@ Fixed scenarios make sure collisions, multi-pair contact, completed lane changes
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import math
 import os
 
@@ -20,11 +18,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import cegt
-from cegt import kernels
 from cegt.policies import make_policy
 from cegt.simulate import simulate_batch
 
 from . import reference as ref
+from .conftest import finite, with_
 
 TOL = 1e-9
 RTOL = 1e-12  # for huge values only (a TTC with a closing speed of 1e-40 m/s)
@@ -48,30 +46,13 @@ def assert_close(engine, expected, what: str, rtol: float = RTOL) -> None:
                            f"{f[tuple(where[0])]!r}")
 
 
-@contextlib.contextmanager
-def engine_path(name: str):
-    """Run the engine on its compiled kernels ('numba') or its pure-numpy path ('numpy')."""
-    before = os.environ.get("CEGT_KERNELS")
-    os.environ["CEGT_KERNELS"] = name
-    try:
-        yield
-    finally:
-        if before is None:
-            del os.environ["CEGT_KERNELS"]
-        else:
-            os.environ["CEGT_KERNELS"] = before
-
-
-PATHS = ("numba", "numpy") if kernels.numba is not None else ("numpy",)
-
-
-def check(config: cegt.Config, policy: str, seed: int, runs: list[int]):
-    """Run the reference and the engine (on each of its paths); assert every recorded quantity
-    agrees; return the engine's batch (default path)."""
+def check(engine_paths, config: cegt.Config, policy: str, seed: int, runs: list[int]):
+    """Run the reference and the engine (on each of its paths, `engine_paths.names`); assert
+    every recorded quantity agrees; return the engine's batch (default path)."""
     expected = [ref.simulate_run(config, policy, seed, run) for run in runs]
     batches = []
-    for path in PATHS:
-        with engine_path(path):
+    for path in engine_paths.names:
+        with engine_paths.on(path):
             batch = simulate_batch(config, make_policy(policy, config), seed, np.array(runs))
         batches.append(batch)
         for b, (run, expect) in enumerate(zip(runs, expected, strict=True)):
@@ -89,17 +70,7 @@ def check(config: cegt.Config, policy: str, seed: int, runs: list[int]):
     return batches[0]
 
 
-def with_(config: cegt.Config, **sections) -> cegt.Config:
-    """Replace fields section by section: with_(c, dynamics=dict(dt=0.2))."""
-    return config.replace(**{name: dataclasses.replace(getattr(config, name), **values)
-                             for name, values in sections.items()})
-
-
 # ---------------------------------------------------------------- random scenarios
-
-
-def _f(lo, hi):
-    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
 
 
 @st.composite
@@ -123,34 +94,34 @@ def scenarios(draw):
         targets = [1 - lanes[av - 1] for av in changers]
     dt = draw(st.sampled_from([0.05, 0.1, 0.2, 0.25]))
     steps = draw(st.integers(20, 60))
-    v_lo, v_hi = sorted((draw(_f(0, 30)), draw(_f(0, 30))))
-    g_lo, g_hi = sorted((draw(_f(0, 20)), draw(_f(0, 20))))
+    v_lo, v_hi = sorted((draw(finite(0, 30)), draw(finite(0, 30))))
+    g_lo, g_hi = sorted((draw(finite(0, 20)), draw(finite(0, 20))))
     v_min = draw(st.sampled_from([0.0, 0.0, 2.0]))
-    v_max = draw(_f(max(v_min, 5.0), 35.0))
+    v_max = draw(finite(max(v_min, 5.0), 35.0))
     paper = base.scenario.name.endswith("paper")
-    a_min, a_max = (-math.inf, math.inf) if paper else (-draw(_f(0, 10)), draw(_f(0, 6)))
+    a_min, a_max = (-math.inf, math.inf) if paper else (-draw(finite(0, 10)), draw(finite(0, 6)))
     return with_(
         base,
         road=dict(n_lanes=n_lanes),
         vehicles=dict(n_vehicles=n, placement="density" if density else "platoon",
-                      density=draw(_f(20, 150)), speed_low=v_lo, speed_high=v_hi,
+                      density=draw(finite(20, 150)), speed_low=v_lo, speed_high=v_hi,
                       gap_low=g_lo, gap_high=g_hi, initial_lanes=initial,
                       lane_changers=tuple(changers), target_lanes=tuple(targets)),
         dynamics=dict(dt=dt, duration=steps * dt, v_min=v_min, v_max=v_max, a_min=a_min,
                       a_max=a_max),
-        rewards=dict(safety_base=draw(_f(-200, 0)), efficiency_base=draw(_f(0, 20)),
-                     gamma=draw(_f(0.05, 0.95)), lam=draw(_f(0.1, 2)),
-                     collision_penalty=draw(_f(-300, 0)),
-                     safety_horizon=dt if paper else draw(_f(0.05, 2.0))),
-        causal=dict(w_c=draw(_f(0, 1)), cm=draw(_f(0, 0.5)), alpha=draw(_f(-0.3, 0.3)),
-                    beta=draw(_f(0, 10)), window=draw(st.sampled_from([0, 0, 3, 5, 12]))),
-        evolution=dict(p_imitation=draw(_f(0, 1)), vicinity=draw(_f(0, 100)),
-                       sigma=draw(_f(0, 1)), trial_range=draw(st.sampled_from([0.0, 1.0, 2.0])),
+        rewards=dict(safety_base=draw(finite(-200, 0)), efficiency_base=draw(finite(0, 20)),
+                     gamma=draw(finite(0.05, 0.95)), lam=draw(finite(0.1, 2)),
+                     collision_penalty=draw(finite(-300, 0)),
+                     safety_horizon=dt if paper else draw(finite(0.05, 2.0))),
+        causal=dict(w_c=draw(finite(0, 1)), cm=draw(finite(0, 0.5)), alpha=draw(finite(-0.3, 0.3)),
+                    beta=draw(finite(0, 10)), window=draw(st.sampled_from([0, 0, 3, 5, 12]))),
+        evolution=dict(p_imitation=draw(finite(0, 1)), vicinity=draw(finite(0, 100)),
+                       sigma=draw(finite(0, 1)), trial_range=draw(st.sampled_from([0.0, 1.0, 2.0])),
                        trial_step=draw(st.sampled_from([0.1, 0.25, 0.5]))),
         lane_change=dict(probability=draw(st.sampled_from([0.1, 0.5, 1.0])),
-                         time_gap=draw(_f(0, 1.5)), duration=draw(_f(0.3, 4.0))),
-        collision=dict(d_safe=draw(_f(3, 9)), lateral_threshold=draw(_f(1.5, 3.5)),
-                       slowdown=draw(_f(0.5, 1)), min_spacing=draw(_f(0, 1))),
+                         time_gap=draw(finite(0, 1.5)), duration=draw(finite(0.3, 4.0))),
+        collision=dict(d_safe=draw(finite(3, 9)), lateral_threshold=draw(finite(1.5, 3.5)),
+                       slowdown=draw(finite(0.5, 1)), min_spacing=draw(finite(0, 1))),
     )
 
 
@@ -158,8 +129,8 @@ def scenarios(draw):
           database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(config=scenarios(), policy=st.sampled_from(["cegt", "egt"]), seed=st.integers(0, 2**31),
        first_run=st.integers(0, 50))
-def test_engine_matches_reference_on_random_scenarios(config, policy, seed, first_run):
-    check(config, policy, seed, [first_run, first_run + 3])
+def test_engine_matches_reference_on_random_scenarios(engine_paths, config, policy, seed, first_run):
+    check(engine_paths, config, policy, seed, [first_run, first_run + 3])
 
 
 # ---------------------------------------------------------------- fixed scenarios
@@ -167,19 +138,19 @@ def test_engine_matches_reference_on_random_scenarios(config, policy, seed, firs
 
 @pytest.mark.parametrize("policy", ["cegt", "egt"])
 @pytest.mark.parametrize("name", ["case1", "case2", "case1-paper", "case2-paper"])
-def test_presets_match_reference(name, policy):
+def test_presets_match_reference(engine_paths, name, policy):
     config = with_(cegt.preset(name), dynamics=dict(duration=4.0))
-    check(config, policy, 11, [0, 1, 9])
+    check(engine_paths, config, policy, 11, [0, 1, 9])
 
 
 @pytest.mark.parametrize("policy", ["cegt", "egt"])
-def test_colliding_platoon_matches_reference(policy):
+def test_colliding_platoon_matches_reference(engine_paths, policy):
     """Tiny gaps and fast followers: contact, several pairs at once, events and slowdowns."""
     config = with_(cegt.preset("case1-paper"),
                    vehicles=dict(n_vehicles=5, gap_low=0.0, gap_high=1.0, speed_low=5.0,
                                  speed_high=30.0),
                    collision=dict(d_safe=7.0), dynamics=dict(duration=5.0))
-    batch = check(config, policy, 5, [0, 1, 2])
+    batch = check(engine_paths, config, policy, 5, [0, 1, 2])
     assert batch.run_summary["collisions"].sum() > 0
     assert batch.run_summary["contact_steps"].sum() > batch.run_summary["collisions"].sum()
     assert (batch.steps["colliding_pairs"] >= 2).any(), "some step should have several pairs"
@@ -187,7 +158,7 @@ def test_colliding_platoon_matches_reference(policy):
 
 
 @pytest.mark.parametrize("policy", ["cegt", "egt"])
-def test_lane_changers_match_reference(policy):
+def test_lane_changers_match_reference(engine_paths, policy):
     """Two lanes, three changers with certain starts and short manoeuvres that complete."""
     config = with_(cegt.preset("case2"),
                    vehicles=dict(n_vehicles=5, initial_lanes=(0, 1, 0, 1, 0),
@@ -195,7 +166,7 @@ def test_lane_changers_match_reference(policy):
                                  gap_high=30.0),
                    lane_change=dict(probability=0.5, duration=1.5, time_gap=0.2),
                    dynamics=dict(duration=6.0))
-    batch = check(config, policy, 2, [0, 1, 2, 3])
+    batch = check(engine_paths, config, policy, 2, [0, 1, 2, 3])
     changes = batch.run_summary["lane_changes"]
     assert changes.sum() > 0
     tr = batch.trajectories
@@ -205,33 +176,33 @@ def test_lane_changers_match_reference(policy):
 
 
 @pytest.mark.parametrize("policy", ["cegt", "egt"])
-def test_lane_changer_collides_in_both_lanes(policy):
+def test_lane_changer_collides_in_both_lanes(engine_paths, policy):
     """A changer between two lanes of close traffic: contact across the lane boundary."""
     config = with_(cegt.preset("case2-paper"),
                    vehicles=dict(n_vehicles=4, initial_lanes=(1, 0, 1, 0), lane_changers=(2,),
                                  target_lanes=(1,), gap_low=0.0, gap_high=2.0),
                    lane_change=dict(probability=1.0, time_gap=0.0, duration=2.0),
                    collision=dict(d_safe=4.0), dynamics=dict(duration=4.0))
-    check(config, policy, 8, [0, 1, 2, 3, 4])
+    check(engine_paths, config, policy, 8, [0, 1, 2, 3, 4])
 
 
 @pytest.mark.parametrize("policy", ["cegt", "egt"])
-def test_density_three_lanes_matches_reference(policy):
+def test_density_three_lanes_matches_reference(engine_paths, policy):
     """Density placement renumbers vehicles front to back; changes two lanes away, one at a time."""
     config = with_(cegt.preset("highway"),
                    vehicles=dict(n_vehicles=6, density=60.0, lane_changers=(1, 6),
                                  target_lanes=(2, 0)),
                    lane_change=dict(probability=1.0, duration=0.5, time_gap=0.0),
                    dynamics=dict(duration=3.0))
-    check(config, policy, 4, [0, 1])
+    check(engine_paths, config, policy, 4, [0, 1])
 
 
 @pytest.mark.parametrize("window", [0, 4])
-def test_causal_window_and_strong_influence_match_reference(window):
+def test_causal_window_and_strong_influence_match_reference(engine_paths, window):
     """Large w_c and a steep sigmoid: the causal term moves P_imitation and so the decisions."""
     config = with_(cegt.preset("case1"), causal=dict(w_c=1.0, beta=10.0, cm=0.05, window=window),
                    dynamics=dict(duration=6.0))
-    batch = check(config, "cegt", 21, [0, 1, 2])
+    batch = check(engine_paths, config, "cegt", 21, [0, 1, 2])
     p = batch.trajectories["p_imitation"][1:]
     assert np.nanstd(p) > 0.05
 

@@ -16,6 +16,7 @@ from cegt.policies import cegt as cegt_policy
 from cegt.policies.base import DecisionKind
 
 from . import reference as ref
+from .conftest import as_set
 
 L, LENGTH, D_SAFE, LAT = 200.0, 5.0, 5.0, 3.5
 POLICIES = "cegt,egt,nash,stackelberg,idm"
@@ -139,10 +140,6 @@ def test_ring_lane_neighbours_across_the_seam():
     assert ahead.tolist() == [[-1]] and behind.tolist() == [[-1]]
 
 
-def as_set(pairs):
-    return set(zip(pairs.run.tolist(), pairs.follower.tolist(), pairs.leader.tolist(), strict=True))
-
-
 def test_collisions_across_the_seam():
     x = np.array([[198.0, 201.0, 100.0, 2.0 + 2 * L]])  # 0 and 1 are 3 m apart across the seam
     y = np.array([[0.0, 0.0, 0.0, 3.5]])  # vehicle 3 is in the next lane
@@ -172,13 +169,13 @@ def test_ring_collisions_match_brute_force(seed):
 
 
 @pytest.mark.parametrize("n", [10, 90])  # the dense and the sorted path
-def test_ring_vicinity_matches_brute_force(monkeypatch, n):
-    monkeypatch.setenv("CEGT_KERNELS", "numpy")
+def test_ring_vicinity_matches_brute_force(engine_paths, n):
     rng = np.random.default_rng(n)
     for _ in range(5):
         x = rng.uniform(0, 3 * L, (2, n))
         reward = rng.integers(-3, 3, (2, n)).astype(float)  # many ties
-        got = cegt_policy.best_in_vicinity(x, reward, 50.0, L)
+        with engine_paths.on("numpy"):
+            got = cegt_policy.best_in_vicinity(x, reward, 50.0, L)
         s = road.wrap(x, L)
         for r in range(2):
             for i in range(n):

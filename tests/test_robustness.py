@@ -15,8 +15,6 @@ docs/model.md D15): every float column is finite, except
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -24,6 +22,8 @@ import pytest
 import cegt
 from cegt.cli import main
 from cegt.config import POLICY_NAMES
+
+from .conftest import with_
 
 EVOLUTIONARY = ("cegt", "egt")
 COMMON_STEP_COLUMNS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
@@ -117,36 +117,31 @@ def test_hundred_thousand_steps_causal_influence_is_two_pass_pearson(tmp_path):
 # ---------------------------------------------------------------- extreme but valid parameters
 
 
-def _with(config: cegt.Config, **sections) -> cegt.Config:
-    return config.replace(**{name: dataclasses.replace(getattr(config, name), **values)
-                             for name, values in sections.items()})
-
-
 EXTREMES = {
-    "one-vehicle": lambda: _with(cegt.preset("case1"), vehicles=dict(n_vehicles=1),
+    "one-vehicle": lambda: with_(cegt.preset("case1"), vehicles=dict(n_vehicles=1),
                                  dynamics=dict(duration=2.0)),
-    "one-vehicle-two-lanes-changing": lambda: _with(
+    "one-vehicle-two-lanes-changing": lambda: with_(
         cegt.preset("case2"), vehicles=dict(n_vehicles=1, lane_changers=(1,), target_lanes=(1,)),
         lane_change=dict(probability=1.0, duration=1.0), dynamics=dict(duration=2.0)),
-    "hundred-lanes": lambda: _with(cegt.preset("highway"), road=dict(n_lanes=100),
+    "hundred-lanes": lambda: with_(cegt.preset("highway"), road=dict(n_lanes=100),
                                    vehicles=dict(n_vehicles=12), dynamics=dict(duration=1.0)),
-    "hundred-lanes-platoon": lambda: _with(
+    "hundred-lanes-platoon": lambda: with_(
         cegt.preset("case2"), road=dict(n_lanes=100),
         vehicles=dict(initial_lanes=(99, 99, 98, 0), lane_changers=(1, 4), target_lanes=(98, 1)),
         lane_change=dict(probability=1.0), dynamics=dict(duration=1.0)),
-    "dt-one-millisecond": lambda: _with(cegt.preset("case2"),
+    "dt-one-millisecond": lambda: with_(cegt.preset("case2"),
                                         dynamics=dict(dt=0.001, duration=0.05)),
-    "v-max-zero": lambda: _with(cegt.preset("case2"), dynamics=dict(v_max=0.0, duration=1.0)),
-    "v-max-zero-literal": lambda: _with(cegt.preset("case1-paper"),
+    "v-max-zero": lambda: with_(cegt.preset("case2"), dynamics=dict(v_max=0.0, duration=1.0)),
+    "v-max-zero-literal": lambda: with_(cegt.preset("case1-paper"),
                                         dynamics=dict(v_max=0.0, duration=1.0)),
-    "everyone-touching": lambda: _with(cegt.preset("case1"),
+    "everyone-touching": lambda: with_(cegt.preset("case1"),
                                        vehicles=dict(gap_low=0.0, gap_high=0.0, speed_low=0.0,
                                                      speed_high=0.0), dynamics=dict(duration=1.0)),
-    "dense-highway": lambda: _with(cegt.preset("highway"),
+    "dense-highway": lambda: with_(cegt.preset("highway"),
                                    vehicles=dict(n_vehicles=30, density=200.0),
                                    dynamics=dict(duration=1.0)),
-    "coarse-dt": lambda: _with(cegt.preset("case2-paper"), dynamics=dict(dt=1.0, duration=5.0)),
-    "window-longer-than-the-run": lambda: _with(cegt.preset("case1"), causal=dict(window=10**9),
+    "coarse-dt": lambda: with_(cegt.preset("case2-paper"), dynamics=dict(dt=1.0, duration=5.0)),
+    "window-longer-than-the-run": lambda: with_(cegt.preset("case1"), causal=dict(window=10**9),
                                                 dynamics=dict(duration=1.0)),
 }
 
@@ -168,8 +163,8 @@ def test_extreme_valid_parameters_run_for_every_policy(name):
 
 def test_window_longer_than_the_run_is_the_whole_history():
     """causal.window beyond the number of steps gives exactly the whole-history numbers."""
-    whole = _with(cegt.preset("case1"), dynamics=dict(duration=2.0))
-    long = _with(whole, causal=dict(window=10**12))
+    whole = with_(cegt.preset("case1"), dynamics=dict(duration=2.0))
+    long = with_(whole, causal=dict(window=10**12))
     a = cegt.simulate(whole, runs=2).trajectories
     b = cegt.simulate(long, runs=2).trajectories
     pd.testing.assert_series_equal(a.causal_influence, b.causal_influence, check_exact=True)

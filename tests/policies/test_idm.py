@@ -9,27 +9,11 @@ import pytest
 
 import cegt
 from cegt.config import Config
-from cegt.policies import DecisionKind, Observation, idm, make_policy
+from cegt.policies import DecisionKind, idm, make_policy
 from cegt.random import Draws
-from cegt.road import gather, neighbours
 
 P = Config().idm
 LENGTH = Config().vehicles.length
-
-
-def make_obs(x, v, lane, desired=None, target=None) -> Observation:
-    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
-    lane = np.atleast_2d(np.asarray(lane))
-    target = lane if target is None else np.atleast_2d(np.asarray(target))
-    desired = lane if desired is None else np.atleast_2d(np.asarray(desired))
-    nb = neighbours(x, lane, target, LENGTH)
-    b = x.shape[0]
-    return Observation(
-        x=x, v=v, y=lane * 3.5, lane=lane, target_lane=target, desired_lane=desired,
-        leader=nb.leader, follower=nb.follower, gap=nb.gap, gap_behind=nb.gap_behind,
-        v_leader=np.where(nb.leader >= 0, gather(v, nb.leader), 0.0),
-        previous_reward=np.zeros(x.shape), c_bar=np.zeros(b), cooperation=np.zeros(x.shape),
-        style=np.zeros(b))
 
 
 def decide(obs, config=None):
@@ -135,16 +119,20 @@ def test_default_bounds_case1_has_no_collisions():
 # ---------------------------------------------------------------- MOBIL
 
 
-def two_lane(x0, v0, x1=(), v1=(), desired=1):
-    """The changer (vehicle 0) in lane 0 at x0[0]; more lane-0 vehicles x0[1:], lane-1 ones x1."""
-    x = list(x0) + list(x1)
-    v = list(v0) + list(v1)
-    lane = [0] * len(x0) + [1] * len(x1)
-    want = [desired] + lane[1:]
-    return make_obs([x], [v], [lane], desired=[want])
+@pytest.fixture(scope="session")
+def two_lane(make_obs):
+    """two_lane(x0, v0, x1=(), v1=(), desired=1): the changer (vehicle 0) in lane 0 at x0[0]
+    wanting lane `desired`; more lane-0 vehicles x0[1:], lane-1 ones x1."""
+    def build(x0, v0, x1=(), v1=(), desired=1):
+        x = list(x0) + list(x1)
+        v = list(v0) + list(v1)
+        lane = [0] * len(x0) + [1] * len(x1)
+        want = [desired] + lane[1:]
+        return make_obs([x], [v], [lane], desired=[want])
+    return build
 
 
-def test_empty_target_lane_behind_a_slow_leader_changes():
+def test_empty_target_lane_behind_a_slow_leader_changes(two_lane):
     obs = two_lane([100.0, 120.0], [20.0, 10.0])
     terms = idm.mobil(obs, Config(), idm.acceleration(obs.v, obs.gap, obs.v_leader, P))
     assert terms.candidate[0, 0] and not terms.candidate[0, 1]
@@ -153,7 +141,7 @@ def test_empty_target_lane_behind_a_slow_leader_changes():
     assert decide(obs).lane_change[0].tolist() == [True, False]
 
 
-def test_old_follower_terms():
+def test_old_follower_terms(two_lane):
     """The old follower o gets the changer's old leader ahead of it once the changer has gone."""
     obs = two_lane([100.0, 130.0, 70.0], [20.0, 15.0, 22.0])
     a = idm.acceleration(obs.v, obs.gap, obs.v_leader, P)
@@ -165,7 +153,7 @@ def test_old_follower_terms():
         idm.acceleration(np.array(20.0), np.array(np.inf), np.array(0.0), P))
 
 
-def test_unsafe_for_the_new_follower_does_not_change():
+def test_unsafe_for_the_new_follower_does_not_change(two_lane):
     """A fast car just behind in the target lane would have to brake harder than b_safe."""
     obs = two_lane([100.0, 120.0], [20.0, 10.0], x1=[75.0], v1=[25.0])
     terms = idm.mobil(obs, Config(), idm.acceleration(obs.v, obs.gap, obs.v_leader, P))
@@ -178,7 +166,7 @@ def test_unsafe_for_the_new_follower_does_not_change():
     assert decide(far).lane_change[0, 0]
 
 
-def test_no_incentive_does_not_change():
+def test_no_incentive_does_not_change(two_lane):
     """Own lane free, a slow car just ahead in the target lane: the change would cost more than
     the bias toward the desired lane is worth."""
     obs = two_lane([100.0], [20.0], x1=[112.0], v1=[8.0])
@@ -189,7 +177,7 @@ def test_no_incentive_does_not_change():
     assert not decide(obs).lane_change[0, 0]
 
 
-def test_bias_alone_carries_an_indifferent_change():
+def test_bias_alone_carries_an_indifferent_change(two_lane):
     """Identical situations in both lanes: the incentive is exactly a_bias."""
     obs = two_lane([100.0, 140.0], [20.0, 20.0], x1=[140.0], v1=[20.0])
     terms = idm.mobil(obs, Config(), idm.acceleration(obs.v, obs.gap, obs.v_leader, P))
@@ -200,7 +188,7 @@ def test_bias_alone_carries_an_indifferent_change():
     assert not decide(obs, no_bias).lane_change[0, 0]
 
 
-def test_politeness_weighs_the_new_followers_loss():
+def test_politeness_weighs_the_new_followers_loss(two_lane):
     """A small own gain, a large loss imposed on the new follower: polite drivers do not change."""
     c = Config()
     obs = two_lane([100.0, 150.0], [20.0, 18.0], x1=[60.0, 400.0], v1=[22.0, 30.0])
@@ -222,7 +210,7 @@ def test_incentive_formula():
         == [True, False, False]
 
 
-def test_only_intending_and_settled_vehicles_change():
+def test_only_intending_and_settled_vehicles_change(make_obs):
     """Non-changers never ask; a vehicle already changing is not asked again."""
     obs = make_obs([[100.0, 120.0, 60.0]], [[20.0, 10.0, 25.0]], [[0, 0, 0]],
                    desired=[[0, 0, 0]])
@@ -232,7 +220,7 @@ def test_only_intending_and_settled_vehicles_change():
     assert not decide(changing).lane_change.any()
 
 
-def test_decision_fields():
+def test_decision_fields(two_lane):
     obs = two_lane([100.0, 120.0], [20.0, 10.0])
     d = decide(obs)
     assert (d.kind == DecisionKind.IDM).all()

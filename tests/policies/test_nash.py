@@ -18,24 +18,8 @@ from cegt.config import Config
 from cegt.policies import DecisionKind, Observation, make_policy, nash
 from cegt.policies.base import trial_offsets
 from cegt.random import Draws
-from cegt.road import gather, neighbours
 
 TOL = nash.GAIN_TOL
-
-
-def make_obs(x, v, lane=None, style=0.0, config: Config | None = None) -> Observation:
-    """One run (or several, for 2-D input) on a road, neighbours found as the simulator does."""
-    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
-    lane = np.zeros(x.shape, np.int64) if lane is None else np.atleast_2d(np.asarray(lane))
-    length = (config or Config()).vehicles.length
-    nb = neighbours(x, lane, lane, length)
-    b = x.shape[0]
-    return Observation(
-        x=x, v=v, y=lane * 3.5, lane=lane, target_lane=lane, desired_lane=lane, leader=nb.leader,
-        follower=nb.follower, gap=nb.gap, gap_behind=nb.gap_behind,
-        v_leader=np.where(nb.leader >= 0, gather(v, nb.leader), 0.0),
-        previous_reward=np.zeros(x.shape), c_bar=np.zeros(b), cooperation=np.zeros(x.shape),
-        style=np.full(b, style))
 
 
 def small_config(trial_range=2.0, **nash_fields) -> Config:
@@ -110,7 +94,7 @@ def index_of(speeds, obs, config, run=0) -> tuple[int, ...]:
     ([55.0, 40.0, 10.0], [20.0, 10.0, 25.0]),  # a slow vehicle in the middle
     ([30.0, 20.0, 9.0], [5.0, 8.0, 10.0]),  # gaps of 5-6 m: the collision penalty is in play
 ])
-def test_profile_is_an_equilibrium(x, v):
+def test_profile_is_an_equilibrium(make_obs, x, v):
     config = small_config()
     obs = make_obs(x, v)
     eq = nash.solve(obs, config)
@@ -125,7 +109,7 @@ def test_profile_is_an_equilibrium(x, v):
     np.testing.assert_allclose(own, ref, rtol=1e-12, atol=1e-12)
 
 
-def test_front_vehicle_takes_its_dominant_strategy():
+def test_front_vehicle_takes_its_dominant_strategy(make_obs):
     """With no leader only R_efficiency counts, increasing in the own speed: the top trial."""
     config = small_config()
     obs = make_obs([50.0, 20.0], [20.0, 20.0])
@@ -135,7 +119,7 @@ def test_front_vehicle_takes_its_dominant_strategy():
     assert nash.solve(obs, config).speed[0, 0] == pytest.approx(config.dynamics.v_max)
 
 
-def test_infeasible_trials_are_never_chosen():
+def test_infeasible_trials_are_never_chosen(make_obs):
     config = small_config()
     obs = make_obs([40.0, 33.0, 26.0], [0.5, 29.9, 0.2])  # near both speed bounds, 2 m gaps
     eq = nash.solve(obs, config)
@@ -147,19 +131,20 @@ def test_infeasible_trials_are_never_chosen():
 # ---------------------------------------------------------------- random small games
 
 
-def random_games(n_games: int, n_players: int, seed: int, config: Config) -> Observation:
-    """Runs with random lanes, gaps 0.5-25 m and speeds 0-30 m/s (some on the speed bounds)."""
+def random_games(n_games: int, n_players: int, seed: int, config: Config):
+    """x, v and lanes of runs with random lanes, gaps 0.5-25 m and speeds 0-30 m/s (some on the
+    speed bounds), for make_obs."""
     rng = np.random.default_rng(seed)
     lane = rng.integers(0, 2, (n_games, n_players))
     x = np.cumsum(config.vehicles.length + rng.uniform(0.5, 25.0, (n_games, n_players)), axis=1)
     v = rng.choice([0.0, 0.1, 29.9, 30.0, *rng.uniform(0, 30, 40)], (n_games, n_players))
-    return make_obs(x, v, lane=lane)
+    return x, v, lane
 
 
-def test_equilibria_match_brute_force_and_quantecon():
+def test_equilibria_match_brute_force_and_quantecon(make_obs):
     game_theory = pytest.importorskip("quantecon.game_theory")
     config = small_config(trial_range=0.3)  # 7 trials a player
-    obs = random_games(40, 3, seed=1, config=config)
+    obs = make_obs(*random_games(40, 3, seed=1, config=config))
     eq = nash.solve(obs, config)
     with_equilibrium = converged_there = 0
     for run in range(obs.shape[0]):
@@ -187,7 +172,7 @@ def test_equilibria_match_brute_force_and_quantecon():
     ([82.7, 63.6, 45.5, 24.7], [18.27, 18.09, 15.67, 16.70], 0),
     ([81.6, 60.5, 37.6, 22.0], [15.54, 17.13, 16.77, 13.22], 2),
 ])
-def test_non_convergence_is_reported(x, v, n_equilibria):
+def test_non_convergence_is_reported(make_obs, x, v, n_equilibria):
     """Best responses cycle: not converged, the budget used, the gain left at the last iterate.
 
     In the first game no pure equilibrium exists on the grid; in the second two exist but the
@@ -204,9 +189,9 @@ def test_non_convergence_is_reported(x, v, n_equilibria):
     assert eq.max_gain[0] == pytest.approx(max(gains), abs=1e-9)
 
 
-def test_converged_runs_are_equilibria_in_a_batch():
+def test_converged_runs_are_equilibria_in_a_batch(make_obs):
     config = small_config()
-    obs = random_games(30, 4, seed=3, config=config)
+    obs = make_obs(*random_games(30, 4, seed=3, config=config))
     eq = nash.solve(obs, config)
     assert eq.converged.mean() > 0.5
     for run in np.nonzero(eq.converged)[0]:
@@ -221,9 +206,9 @@ def test_converged_runs_are_equilibria_in_a_batch():
 # ---------------------------------------------------------------- the policy object
 
 
-def test_decision_fields_and_diagnostics():
+def test_decision_fields_and_diagnostics(make_obs):
     config = small_config()
-    obs = random_games(5, 4, seed=4, config=config)
+    obs = make_obs(*random_games(5, 4, seed=4, config=config))
     decision = make_policy("nash", config).decide(obs, Draws(0, np.arange(5), 4, 1))
     assert decision.target_speed.shape == (5, 4)
     assert (decision.kind == DecisionKind.BEST_RESPONSE).all()

@@ -12,28 +12,13 @@ import pytest
 
 import cegt
 from cegt.config import Config
-from cegt.policies import DecisionKind, Observation, make_policy
+from cegt.policies import DecisionKind, make_policy
 from cegt.policies import stackelberg as st
 from cegt.policies.base import trial_offsets
 from cegt.random import Draws
-from cegt.road import gather, neighbours
+from cegt.road import gather
 
 TOL = 1e-9
-
-
-def make_obs(x, v, lane=None, style=0.0, target=None) -> Observation:
-    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
-    lane = np.zeros(x.shape, np.int64) if lane is None else np.atleast_2d(np.asarray(lane))
-    target = lane if target is None else np.atleast_2d(np.asarray(target))
-    nb = neighbours(x, lane, target, Config().vehicles.length)
-    b = x.shape[0]
-    return Observation(
-        x=x, v=v, y=lane * 3.5, lane=lane, target_lane=target, desired_lane=target,
-        leader=nb.leader,
-        follower=nb.follower, gap=nb.gap, gap_behind=nb.gap_behind,
-        v_leader=np.where(nb.leader >= 0, gather(v, nb.leader), 0.0),
-        previous_reward=np.zeros(x.shape), c_bar=np.zeros(b), cooperation=np.zeros(x.shape),
-        style=np.broadcast_to(np.asarray(style, float), (b,)).copy())
 
 
 def grid(v, config):
@@ -88,7 +73,7 @@ CASES = [
 
 @pytest.mark.parametrize("style", [0.0, -0.6, 0.8])
 @pytest.mark.parametrize("x, v", CASES)
-def test_leader_choice_is_optimal_against_predicted_reaction(x, v, style):
+def test_leader_choice_is_optimal_against_predicted_reaction(make_obs, x, v, style):
     config = Config()
     obs = make_obs(x, v, style=style)
     game = st.solve_pairs(obs, config)
@@ -106,7 +91,7 @@ def test_leader_choice_is_optimal_against_predicted_reaction(x, v, style):
 
 
 @pytest.mark.parametrize("x, v", CASES)
-def test_rear_vehicle_best_responds_to_its_leaders_choice(x, v):
+def test_rear_vehicle_best_responds_to_its_leaders_choice(make_obs, x, v):
     config = Config()
     obs = make_obs(x, v, style=0.3)
     game = st.solve_pairs(obs, config)
@@ -130,7 +115,7 @@ def test_assumed_style():
     np.testing.assert_allclose(w_e, 1.0)
 
 
-def test_predicted_reaction_reflects_the_assumed_style():
+def test_predicted_reaction_reflects_the_assumed_style(make_obs):
     """A follower assumed more careful is predicted to react more slowly (wider gaps)."""
     x, v = [60.0, 45.0], [15.0, 17.0]
     careful = st.solve_pairs(make_obs(x, v, style=1.0), Config())
@@ -147,7 +132,7 @@ def test_predicted_reaction_reflects_the_assumed_style():
     assert exact.predicted_follower[0, 0] == pytest.approx(trials[int(np.argmax(u))])
 
 
-def test_runs_are_independent_and_style_is_per_run():
+def test_runs_are_independent_and_style_is_per_run(make_obs):
     x = np.array([[60.0, 45.0, 30.0]] * 3)
     v = np.array([[15.0, 17.0, 19.0]] * 3)
     obs = make_obs(x, v, style=np.array([0.0, 1.0, -0.9]))
@@ -158,7 +143,7 @@ def test_runs_are_independent_and_style_is_per_run():
         np.testing.assert_array_equal(alone.predicted_follower[0], game.predicted_follower[run])
 
 
-def test_decision_kinds_and_fields():
+def test_decision_kinds_and_fields(make_obs):
     config = Config()
     x = np.array([[60.0, 45.0, 30.0, 10.0], [50.0, 40.0, 30.0, 20.0]])
     v = np.full((2, 4), 15.0)
@@ -183,7 +168,7 @@ def test_simulation_runs_with_style_errors():
     assert results.config.stackelberg.style_error == 0.3
 
 
-def test_chunked_solution_is_the_same(monkeypatch):
+def test_chunked_solution_is_the_same(make_obs, monkeypatch):
     rng = np.random.default_rng(5)
     x = np.cumsum(5 + rng.uniform(3, 25, (7, 5)), axis=1)
     v = rng.uniform(0, 30, (7, 5))
@@ -196,7 +181,7 @@ def test_chunked_solution_is_the_same(monkeypatch):
     np.testing.assert_array_equal(whole.kind, chunked.kind)
 
 
-def test_follower_tensor_matches_the_cell_by_cell_formula():
+def test_follower_tensor_matches_the_cell_by_cell_formula(make_obs):
     """The lattice evaluation of the follower's payoffs equals the direct one, lane changers
     (who may follow a vehicle of their other lane) and stopped runs included."""
     rng = np.random.default_rng(6)

@@ -1,0 +1,116 @@
+"""What the test files share: fixtures (the engine path switch, a hand-built Observation) and plain
+helpers imported as `from .conftest import with_` (a configuration with some fields replaced, a
+finite-float strategy, collision pairs as a set, a folder's files).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import importlib.util
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pytest
+from hypothesis import strategies as st
+
+from cegt.config import Config
+from cegt.policies import Observation
+from cegt.road import gather, neighbours
+
+if TYPE_CHECKING:
+    from cegt.dynamics import Pairs
+
+# ---------------------------------------------------------------- plain helpers
+
+
+def with_(config: Config, **sections) -> Config:
+    """Replace fields section by section: with_(c, dynamics=dict(dt=0.2))."""
+    return config.replace(**{name: dataclasses.replace(getattr(config, name), **values)
+                             for name, values in sections.items()})
+
+
+def finite(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """Floats in [lo, hi], never NaN or infinite."""
+    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+
+
+def as_set(pairs: Pairs) -> set[tuple[int, int, int]]:
+    """Collision pairs as a set of (run, follower, leader)."""
+    return set(zip(pairs.run.tolist(), pairs.follower.tolist(), pairs.leader.tolist(),
+                   strict=True))
+
+
+def file_contents(folder: Path) -> dict[str, bytes]:
+    """Every file below `folder` (path relative to it) with its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}
+
+
+# ---------------------------------------------------------------- fixtures
+
+# The compiled kernels and the pure-numpy path of the engine, as CEGT_KERNELS names them.
+ENGINE_PATHS = ("numba", "numpy") if importlib.util.find_spec("numba") else ("numpy",)
+
+
+class EnginePaths:
+    """The two paths of the engine, chosen by CEGT_KERNELS: the compiled kernels ('numba') and the
+    pure-numpy path ('numpy'). The variable is set for a block and restored after it (also under
+    Hypothesis, where monkeypatch is not available)."""
+
+    names = ENGINE_PATHS  # the paths available here
+
+    @staticmethod
+    @contextlib.contextmanager
+    def on(name: str):
+        """`with engine_paths.on("numpy"): ...` runs the block on that path."""
+        before = os.environ.get("CEGT_KERNELS")
+        os.environ["CEGT_KERNELS"] = name
+        try:
+            yield
+        finally:
+            if before is None:
+                del os.environ["CEGT_KERNELS"]
+            else:
+                os.environ["CEGT_KERNELS"] = before
+
+    def both(self, fn, *args, **kwargs):
+        """(fn(*args, **kwargs) on the numpy path, on the compiled kernels), for tests that the
+        two agree bit for bit."""
+        with self.on("numpy"):
+            on_numpy = fn(*args, **kwargs)
+        with self.on("numba"):
+            return on_numpy, fn(*args, **kwargs)
+
+
+@pytest.fixture(scope="session")
+def engine_paths() -> EnginePaths:
+    """Switch the engine between its compiled kernels and its numpy path (see EnginePaths)."""
+    return EnginePaths()
+
+
+def _make_obs(x, v, lane=None, *, target=None, desired=None, style=0.0) -> Observation:
+    """An Observation of vehicles at x with speeds v (one run, or one per row of 2-D input), their
+    neighbours found as the simulator finds them. Lanes default to 0, a target lane to the lane
+    (not changing), the desired lane to the target; `style` is a scalar or one value per run;
+    previous rewards, causal influence and cooperation draws are 0."""
+    x, v = np.atleast_2d(np.asarray(x, float)), np.atleast_2d(np.asarray(v, float))
+    lane = np.zeros(x.shape, np.int64) if lane is None else np.atleast_2d(np.asarray(lane))
+    target = lane if target is None else np.atleast_2d(np.asarray(target))
+    desired = target if desired is None else np.atleast_2d(np.asarray(desired))
+    nb = neighbours(x, lane, target, Config().vehicles.length)
+    b = x.shape[0]
+    return Observation(
+        x=x, v=v, y=lane * 3.5, lane=lane, target_lane=target, desired_lane=desired,
+        leader=nb.leader, follower=nb.follower, gap=nb.gap, gap_behind=nb.gap_behind,
+        v_leader=np.where(nb.leader >= 0, gather(v, nb.leader), 0.0),
+        previous_reward=np.zeros(x.shape), c_bar=np.zeros(b), cooperation=np.zeros(x.shape),
+        style=np.broadcast_to(np.asarray(style, float), (b,)).copy())
+
+
+@pytest.fixture(scope="session")
+def make_obs():
+    """`make_obs(x, v, lane=None, *, target=None, desired=None, style=0.0)` -> Observation."""
+    return _make_obs
