@@ -1,6 +1,10 @@
-"""What the test files share: fixtures (the engine path switch, a hand-built Observation) and plain
+"""What the test files share: fixtures (the engine path switch, a hand-built Observation), plain
 helpers imported as `from .conftest import with_` (a configuration with some fields replaced, a
-finite-float strategy, collision pairs as a set, a folder's files).
+finite-float strategy, collision pairs as a set, a folder's files), and the Hypothesis profile.
+
+Hypothesis draws the same examples on every run (`derandomize`), so a failure found once fails
+again on the next run and on CI, and its example is printed for a regression test. To search new
+examples, run with `--hypothesis-profile=default` (and CEGT_EXAMPLES for more of them).
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
+from hypothesis import settings
 from hypothesis import strategies as st
 
 from cegt.config import Config
@@ -22,6 +27,9 @@ from cegt.road import gather, neighbours
 
 if TYPE_CHECKING:
     from cegt.dynamics import Pairs
+
+settings.register_profile("reproducible", derandomize=True, print_blob=True)
+settings.load_profile("reproducible")  # before the test modules build their settings from it
 
 # ---------------------------------------------------------------- plain helpers
 
