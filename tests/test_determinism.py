@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -46,12 +47,21 @@ def test_same_inputs_give_identical_tables():
 
 
 def test_same_result_in_a_fresh_interpreter():
-    """No hidden state (hash seeds, import order): another process computes the same run."""
+    """No hidden state (hash seeds, import order): another process computes the same run. It
+    imports the package from this checkout's src/, the code under test, not whatever cegt the
+    interpreter has installed."""
+    src = Path(__file__).resolve().parents[1] / "src"
+    checkout = src / "cegt" / "__init__.py"
+    if Path(cegt.__file__).resolve() != checkout:
+        pytest.skip(f"this process runs cegt from {cegt.__file__}, not the checkout's {checkout}: "
+                    f"set PYTHONPATH={src} (or install the checkout editable) to compare them")
     code = ("import cegt; r = cegt.simulate('case2', policies='cegt', runs=2, seed=3, "
-            "duration=2.0); print(repr(float(r.trajectories.cum_reward.sum())), "
+            "duration=2.0); print(cegt.__file__, repr(float(r.trajectories.cum_reward.sum())), "
             "repr(float(r.trajectories.x.sum())))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={"PYTHONHASHSEED": "12345", "PATH": ""}).stdout.split()
+    where, *out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True,
+        env={"PYTHONHASHSEED": "12345", "PATH": "", "PYTHONPATH": str(src)}).stdout.split()
+    assert Path(where).resolve() == checkout
     here = run(policies="cegt", runs=2)
     assert [float(v) for v in out] == [float(here.trajectories.cum_reward.sum()),
                                        float(here.trajectories.x.sum())]
