@@ -199,8 +199,9 @@ def test_density_three_lanes_matches_reference(engine_paths, policy):
 
 @pytest.mark.parametrize("window", [0, 4])
 def test_causal_window_and_strong_influence_match_reference(engine_paths, window):
-    """Large w_c and a steep sigmoid: the causal term moves P_imitation and so the decisions."""
-    config = with_(cegt.preset("case1"), causal=dict(w_c=1.0, beta=10.0, cm=0.05, window=window),
+    """Large w_c and a steep sigmoid: the causal term moves P_imitation and so the decisions.
+    w_c is not 1, so an influence that leaves out the weight (eq. 5) differs from the reference."""
+    config = with_(cegt.preset("case1"), causal=dict(w_c=0.6, beta=10.0, cm=0.05, window=window),
                    dynamics=dict(duration=6.0))
     batch = check(engine_paths, config, "cegt", 21, [0, 1, 2])
     p = batch.trajectories["p_imitation"][1:]
