@@ -121,7 +121,10 @@ def test_sigkill_at_every_moment_then_rerun_gives_identical_outputs(tmp_path, re
         reached = _wait_until(proc, condition)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        assert reached or proc.returncode == 0, (moment, proc.stderr.read())
+        # The kill must land mid-job: a job that ended first (or never got there) tests nothing.
+        assert reached, f"{moment}: the job ended first ({proc.returncode}): {proc.stderr.read()}"
+        assert proc.returncode == -signal.SIGKILL, (moment, proc.returncode)
+        assert not (out / "report.html").exists(), moment
         now = _finished(out)
         for name, written in kept.items():  # not recomputed by the resumed run
             assert now[name] == written, (moment, name)
@@ -149,6 +152,18 @@ def _running_in_session(session: int) -> list[int]:
     return running
 
 
+def _busy_workers(session: int, cpu_s: float) -> int:
+    """How many of the session's pool workers (spawned: `... --multiprocessing-fork`) have used
+    `cpu_s` seconds of CPU: past their imports, simulating."""
+    busy = 0
+    for pid in _running_in_session(session):
+        with contextlib.suppress(OSError):
+            if b"--multiprocessing-fork" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                busy += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK") >= cpu_s
+    return busy
+
+
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_sigint_stops_cleanly_with_a_resume_hint(tmp_path, workers):
     """Ctrl-C in a terminal signals the whole process group: with local worker processes too, the
@@ -156,11 +171,17 @@ def test_sigint_stops_cleanly_with_a_resume_hint(tmp_path, workers):
     worker left running."""
     out = tmp_path / "r"
     proc = _start(out, "--workers", workers)
-    assert _wait_until(proc, lambda: (out / "data").exists())
-    time.sleep(0.5)  # into the simulations (workers started)
+    if workers == "1":
+        assert _wait_until(proc, lambda: (out / "data").exists())
+        time.sleep(0.5)  # into the simulations
+    else:  # interrupt while every worker simulates (an import takes ~1 s of CPU)
+        assert _wait_until(proc, lambda: _busy_workers(proc.pid, 2.0) == int(workers)), \
+            f"the job ended before its workers were seen simulating: {proc.communicate()}"
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
+    # It stopped during the simulations: the job file is written only after all of them.
+    assert not (out / "job.json").exists(), "the interrupt came after the simulations"
     assert "rerun the same command to resume" in err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert err.strip().count("\n") == 0, err
