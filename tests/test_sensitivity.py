@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pandas as pd
 import pytest
 
@@ -68,15 +70,17 @@ def test_rerun_skips_complete_points_and_writes_the_same_bytes(sweep_dir):
         assert path.read_bytes() == data, path
 
 
-def test_an_interrupted_sweep_redoes_only_the_missing_point(sweep_dir, capsys):
-    victim = _point_folders(sweep_dir)[0]
+def test_an_interrupted_sweep_redoes_only_the_missing_point(sweep_dir, tmp_path, capsys):
+    out = tmp_path / "s"  # a copy: the shared sweep stays whole for the other tests
+    shutil.copytree(sweep_dir, out)
+    victim = _point_folders(out)[0]
     (victim / "manifest.json").unlink()
-    table = (sweep_dir / "sensitivity.csv").read_bytes()
-    assert main(["sensitivity", *SWEEP[:-1], "--out", str(sweep_dir)]) == 0
+    table = (out / "sensitivity.csv").read_bytes()
+    assert main(["sensitivity", *SWEEP[:-1], "--out", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert sum(line.endswith(": done") for line in lines) == 1
     assert sum(line.endswith("complete, skipped") for line in lines) == 5
-    assert (sweep_dir / "sensitivity.csv").read_bytes() == table
+    assert (out / "sensitivity.csv").read_bytes() == table
 
 
 def test_two_parameter_grid_draws_heatmaps(tmp_path):
