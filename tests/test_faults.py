@@ -174,8 +174,8 @@ def test_sigint_stops_cleanly_with_a_resume_hint(tmp_path, workers):
     if workers == "1":
         assert _wait_until(proc, lambda: (out / "data").exists())
         time.sleep(0.5)  # into the simulations
-    else:  # interrupt while every worker simulates (an import takes ~1 s of CPU)
-        assert _wait_until(proc, lambda: _busy_workers(proc.pid, 2.0) == int(workers)), \
+    else:  # interrupt while every worker simulates (its imports take ~1 s of CPU)
+        assert _wait_until(proc, lambda: _busy_workers(proc.pid, 1.5) == int(workers)), \
             f"the job ended before its workers were seen simulating: {proc.communicate()}"
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
