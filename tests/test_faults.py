@@ -30,6 +30,8 @@ import cegt.results
 from cegt.cli import main
 from cegt.results import ResultsError, load_results, verify
 
+from .conftest import file_contents
+
 ARGS = ["--quick", "--runs-collisions", "4", "--runs-curves", "2", "--quiet"]
 
 
@@ -123,7 +125,10 @@ def test_sigkill_at_every_moment_then_rerun_gives_identical_outputs(tmp_path, re
         reached = _wait_until(proc, condition)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        assert reached or proc.returncode == 0, (moment, proc.stderr.read())
+        # The kill must land mid-job: a job that ended first (or never got there) tests nothing.
+        assert reached, f"{moment}: the job ended first ({proc.returncode}): {proc.stderr.read()}"
+        assert proc.returncode == -signal.SIGKILL, (moment, proc.returncode)
+        assert not (out / "report.html").exists(), moment
         now = _finished(out)
         for name, written in kept.items():  # not recomputed by the resumed run
             assert now[name] == written, (moment, name)
@@ -151,6 +156,18 @@ def _running_in_session(session: int) -> list[int]:
     return running
 
 
+def _busy_workers(session: int, cpu_s: float) -> int:
+    """How many of the session's pool workers (spawned: `... --multiprocessing-fork`) have used
+    `cpu_s` seconds of CPU: past their imports, simulating."""
+    busy = 0
+    for pid in _running_in_session(session):
+        with contextlib.suppress(OSError):
+            if b"--multiprocessing-fork" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                busy += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK") >= cpu_s
+    return busy
+
+
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_sigint_stops_cleanly_with_a_resume_hint(tmp_path, workers):
     """Ctrl-C in a terminal signals the whole process group: with local worker processes too, the
@@ -158,11 +175,17 @@ def test_sigint_stops_cleanly_with_a_resume_hint(tmp_path, workers):
     worker left running."""
     out = tmp_path / "r"
     proc = _start(out, "--workers", workers)
-    assert _wait_until(proc, lambda: (out / "data").exists())
-    time.sleep(0.5)  # into the simulations (workers started)
+    if workers == "1":
+        assert _wait_until(proc, lambda: (out / "data").exists())
+        time.sleep(0.5)  # into the simulations
+    else:  # interrupt while every worker simulates (its imports take ~1 s of CPU)
+        assert _wait_until(proc, lambda: _busy_workers(proc.pid, 1.5) == int(workers)), \
+            f"the job ended before its workers were seen simulating: {proc.communicate()}"
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
+    # It stopped during the simulations: the job file is written only after all of them.
+    assert not (out / "job.json").exists(), "the interrupt came after the simulations"
     assert "rerun the same command to resume" in err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert err.strip().count("\n") == 0, err
@@ -285,11 +308,6 @@ def _one_line_error(capsys, *fragments: str) -> str:
     return err
 
 
-def _tree(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file()}
-
-
 def test_full_disk_during_paper_keeps_finished_experiments_then_resumes(disk, capsys, reference):
     """The disk fills while the experiments are saved: exit 2 with one line, every experiment that
     looks finished verifies, the one being written does not look finished, no temporary is left;
@@ -317,13 +335,13 @@ def test_full_disk_during_paper_keeps_finished_experiments_then_resumes(disk, ca
         assert _finished(out)[name] == written, name
     assert _outputs(out) == reference
 
-    before = _tree(out)
+    before = file_contents(out)
     d.read_only()
     assert main(["paper", "--out", str(out), *ARGS]) == 2
     _one_line_error(capsys, "not writable")
     assert main(["report", str(out), "--quiet"]) == 2
     _one_line_error(capsys, "Read-only file system", "choose a writable folder")
-    assert _tree(out) == before
+    assert file_contents(out) == before
     verify(out)
 
 
@@ -344,14 +362,14 @@ def test_read_only_folder_simulate_and_animate_are_one_line_and_change_nothing(d
     sim = d.path / "s"
     assert main(["simulate", "--scenario", "case1", "--runs", "2", "--duration", "1", "--quiet",
                  "--out", str(sim)]) == 0
-    before = _tree(d.path)
+    before = file_contents(d.path)
     d.read_only()
     assert main(["simulate", "--runs", "1", "--duration", "1", "--quiet", "--out",
                  str(sim)]) == 2
     _one_line_error(capsys, "not writable")
     assert main(["animate", str(sim), "-o", str(d.path / "run.gif")]) == 2
     _one_line_error(capsys, "Read-only file system", "choose a writable folder")
-    assert _tree(d.path) == before
+    assert file_contents(d.path) == before
     cegt.load_results(sim)
 
 
