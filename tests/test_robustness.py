@@ -43,7 +43,10 @@ def check_numbers(results: cegt.Results) -> None:
     assert (t.ttc_signed.isna() == no_leader).all()
     infinite = np.isinf(t.ttc_signed)  # only at a zero closing speed, where the TTC is inf too
     assert (t.ttc_signed[infinite] > 0).all() and np.isinf(t.ttc[infinite]).all()
-    evolutionary = t.policy.astype(str).isin(EVOLUTIONARY) & (t.step > 0)
+    # By the vehicle's own driver: in a mix (`[drivers]`) a CEGT run's IDM vehicles have no
+    # P_imitation, and a CEGT run with drivers.share = 0 has none at all.
+    driver = t.driver if "driver" in t.columns else t.policy
+    evolutionary = driver.astype(str).isin(EVOLUTIONARY) & (t.step > 0)
     p = t.p_imitation
     assert p[evolutionary].between(0, 1).all(), "p_imitation of CEGT/EGT outside [0, 1] or NaN"
     assert p[~evolutionary].isna().all()
@@ -56,7 +59,12 @@ def check_numbers(results: cegt.Results) -> None:
         elif col == "min_gap":
             assert not np.isinf(values).any()
         elif col == "imitation_share":
-            evo = runs.policy.astype(str).isin(EVOLUTIONARY)
+            v = results.vehicles
+            drivers = v.driver if "driver" in v.columns else v.policy
+            has_evo = (drivers.astype(str).isin(EVOLUTIONARY)
+                       .groupby([v.policy.astype(str), v.run]).any())
+            evo = pd.Series(list(zip(runs.policy.astype(str), runs.run)),
+                            index=runs.index).map(has_evo).astype(bool)
             assert values[evo].between(0, 1).all() and values[~evo].isna().all()
         else:
             assert np.isfinite(values).all(), f"runs.{col} has NaN or inf"
@@ -174,3 +182,20 @@ def test_window_longer_than_the_run_is_the_whole_history():
 def test_every_policy_records_only_documented_numbers(scenario):
     res = cegt.simulate(scenario, policies=POLICY_NAMES, runs=3, seed=11, duration=3.0)
     check_numbers(res)
+
+
+@pytest.mark.parametrize("overrides", [
+    ["drivers.share=0", "drivers.background=idm"],  # a CEGT run with no CEGT vehicle
+    ["drivers.share=0.5", "drivers.background=idm"],
+    # Subnormal speeds: the signed TTC's quotient overflows (found by Hypothesis).
+    ["dynamics.v_max=1.1e-308", "vehicles.speed_low=0", "vehicles.speed_high=0"],
+])
+def test_the_contract_holds_in_mixes_and_at_subnormal_speeds(overrides):
+    check_numbers(cegt.simulate("case2", policies="cegt,egt,idm", runs=3, duration=2.0,
+                                overrides=overrides))
+
+
+@pytest.mark.parametrize("value", [1e-300, 0.05, 1e300, 601.0])
+def test_a_lane_change_duration_its_quintic_cannot_solve_is_refused(value):
+    with pytest.raises(cegt.ConfigError, match="lane_change.duration"):
+        cegt.simulate("case2", runs=1, overrides=[f"lane_change.duration={value}"])

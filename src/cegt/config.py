@@ -128,7 +128,9 @@ class Evolution:
 class LaneChange:
     probability: float = _f(0.1, "1/step", ge=0, le=1, doc="R_lane threshold (Algorithm 2)")
     time_gap: float = _f(1.0, "s", ge=0, doc="needed gap >= max(d_safe, time_gap * own speed)")
-    duration: float = _f(5.0, "s", gt=0, doc="T of the quintic lateral path (eq. 27-28)")
+    duration: float = _f(5.0, "s", ge=0.1, le=600.0,
+                         doc="T of the quintic lateral path (eq. 27-28); outside 0.1-600 s its "
+                             "t^5 system under- or overflows")
     wheelbase: float = _f(2.7, "m", gt=0, doc="kinematic bicycle wheelbase for the steering angle")
 
 

@@ -355,6 +355,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
             out_f[7, b, i] = np.inf if np.isnan(g) else value
             g = gap[i]
             value = g / closing if closing != 0 else np.inf
+            value = np.inf if np.isinf(value) else value  # overflow: as a zero closing speed
             if np.isfinite(g) and g <= 0:
                 value = 0.0
             out_f[8, b, i] = value if (np.isfinite(g) or g <= 0) else np.nan

@@ -22,10 +22,14 @@ def ttc(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) -> np.nda
 
 
 def ttc_signed(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) -> np.ndarray:
-    """gap / (v_f - v_l), negative while the gap opens; inf at equal speeds, NaN without a leader."""
+    """gap / (v_f - v_l), negative while the gap opens; inf at equal speeds, NaN without a leader.
+
+    A closing speed so small that the quotient overflows (subnormal speeds) is a zero closing
+    speed: +inf, as at equal speeds, whichever way the gap moves."""
     closing = v_follower - v_leader
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         value = np.where(closing != 0, gap / np.where(closing != 0, closing, 1.0), np.inf)
+    value = np.where(np.isinf(value), np.inf, value)
     value = np.where(np.isfinite(gap) & (gap <= 0), 0.0, value)
     return np.where(np.isfinite(gap) | (gap <= 0), value, np.nan)
 
