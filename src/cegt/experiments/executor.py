@@ -5,7 +5,7 @@ run index), so every executor returns the same values, bit for bit; only the wal
 `scheduler="local"` starts a `dask.distributed.LocalCluster`; any other string is the address of a
 running Dask scheduler (the optional extra `cegt[distributed]`).
 
-Local worker processes ignore Ctrl-C (SIGINT): the parent alone decides, and on an interrupt or an
+Local worker processes never see Ctrl-C (SIGINT, blocked): the parent alone decides, and on an interrupt or an
 error it cancels what has not started and ends the workers at once. Their arguments and results
 cross the process boundary by pickle, the one place the package pickles anything; only this
 process's own tasks travel that way, never stored data.
@@ -14,6 +14,7 @@ process's own tasks travel that way, never stored data.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing
 import signal
 from concurrent.futures.process import BrokenProcessPool
@@ -68,16 +69,15 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], workers: int = 1,
                 on_done(i, results[i])
         return results
     # Spawned workers import the package afresh: nothing of this process's state leaks in. They
-    # are started with SIGINT ignored (inherited through exec, and kept by Python), so a Ctrl-C
-    # to the process group reaches only this process.
+    # are started with SIGINT blocked (the signal mask is inherited through fork and exec, and
+    # Python keeps it), so a Ctrl-C to the process group reaches only this process; here it stays
+    # pending while the workers start and is raised as soon as it is unblocked, so none is lost
+    # (ignoring it instead, SIG_IGN, dropped one that came while the workers started).
     context = multiprocessing.get_context("spawn")
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=context)
     try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
+        with _sigint_held():
             futures = {pool.submit(fn, *task): i for i, task in enumerate(tasks)}
-        finally:
-            signal.signal(signal.SIGINT, previous)
         for future in cf.as_completed(futures):
             i = futures[future]
             results[i] = future.result()
@@ -92,6 +92,24 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], workers: int = 1,
         raise
     pool.shutdown(wait=True)
     return results
+
+
+@contextlib.contextmanager
+def _sigint_held():
+    """SIGINT blocked (held pending) inside, for this thread and the processes it starts; on a
+    platform without signal masks, ignored inside (an interrupt then is lost)."""
+    if hasattr(signal, "pthread_sigmask"):
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT])
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)  # a pending Ctrl-C raises here
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _stop(pool: cf.ProcessPoolExecutor) -> None:
