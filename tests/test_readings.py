@@ -49,18 +49,18 @@ def crowded(scenario: str, **sections) -> cegt.Config:
 @pytest.mark.parametrize("policy", ["cegt", "egt"])
 @pytest.mark.parametrize("scenario", ["case1", "case2"])
 @pytest.mark.parametrize("switch", sorted(SWITCHES))
-def test_engine_follows_the_reference_with_each_switch(switch, scenario, policy):
+def test_engine_follows_the_reference_with_each_switch(engine_paths, switch, scenario, policy):
     config = crowded(scenario, **SWITCHES[switch])
     assert not fused.supports(config, make_policy(policy, config), None)
-    batch = check(config, policy, seed=3, runs=[0, 1, 2])
+    batch = check(engine_paths, config, policy, seed=3, runs=[0, 1, 2])
     assert batch.run_summary["contact_steps"].sum() > 0  # the runs exercise collisions
 
 
 @pytest.mark.parametrize("scenario", ["case1-literal", "case2-literal"])
-def test_literal_presets_follow_the_reference(scenario):
+def test_literal_presets_follow_the_reference(engine_paths, scenario):
     config = with_(cegt.preset(scenario), dynamics=dict(duration=3.0), **CROWDED)
     for policy in ("cegt", "egt"):
-        check(config, policy, seed=1, runs=[0, 1])
+        check(engine_paths, config, policy, seed=1, runs=[0, 1])
 
 
 def test_defaults_keep_the_compiled_step_and_every_switch_leaves_it():
