@@ -6,13 +6,13 @@ things taken from the package are the configuration and the counter-based random
 (`cegt.random.uniform` / `normal`, called with scalars on the engine's coordinates: the step index
 is the index of the state being produced, the vehicle its 0-based index, initial draws at step 0).
 
-Where the paper and SPEC.md leave a choice open, this file follows the interpretation written in
+Where the paper leaves a choice open, this file follows the interpretation written in
 docs/model.md; each such place is marked "interpretation". The reading switches of docs/model.md
 ("Readings": look-ahead in steps, penalty in trials, contact distance, consecutive pairs, collision
 counting, R2, R3, R5, the reward without A_causal) are followed where their equation is used,
 each marked "reading".
 
-One step, from state t to state t + 1 (Algorithm 2, SPEC.md 2):
+One step, from state t to state t + 1 (Algorithm 2, docs/model.md):
   1. x(t+1) = x(t) + v(t) dt (eq. 1); a follower is held `min_spacing` behind its leader of the last
      step; lane changes advance along the quintic (eq. 27-28);
   2. leaders: the nearest vehicle ahead sharing a lane the vehicle occupies (a changer occupies its
@@ -54,7 +54,7 @@ def clip(value: float, lo: float, hi: float) -> float:
 
 
 def initial_placement(config: Config, seed: int, run: int):
-    """Lanes, positions and speeds at t = 0 (SPEC.md 1): AV 1 front-most, a lane's last at 0."""
+    """Lanes, positions and speeds at t = 0 (docs/model.md D13): AV 1 front-most, a lane's last at 0."""
     veh, road = config.vehicles, config.road
     n = veh.n_vehicles
     speed = [veh.speed_low + (veh.speed_high - veh.speed_low)
@@ -93,7 +93,7 @@ def initial_placement(config: Config, seed: int, run: int):
 
 
 def occupies(i: int, lane: list[int], target: list[int]) -> list[int]:
-    """Lanes vehicle i occupies: its lane, and its target lane while changing (SPEC.md 2)."""
+    """Lanes vehicle i occupies: its lane, and its target lane while changing (docs/model.md, step 2)."""
     return [lane[i]] if target[i] == lane[i] else [lane[i], target[i]]
 
 
@@ -169,7 +169,7 @@ def steering(vx, ax, vy, ay, wheelbase):
 
 
 def pearson(p: list[float], r: list[float]) -> float:
-    """Two-pass Pearson correlation; 0 with fewer than 3 samples or a zero variance (SPEC.md 4)."""
+    """Two-pass Pearson correlation; 0 with fewer than 3 samples or a zero variance (docs/model.md D1)."""
     n = len(p)
     if n < 3:
         return 0.0
@@ -443,7 +443,7 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
         c_low = len(pairs) if t == 1 else min(c_low, len(pairs))  # eq. 15
         c_high = len(pairs) if t == 1 else max(c_high, len(pairs))
 
-        # 6. Lane-change starts (SPEC.md 6): gaps in the target lane at the new positions.
+        # 6. Lane-change starts (docs/model.md, step 8): gaps in the target lane at the new positions.
         starts = []
         for i in range(n):
             u = U(seed, run, t, i, Purpose.LANE_CHANGE)
@@ -481,7 +481,7 @@ def simulate_run(config: Config, policy: str, seed: int, run: int) -> Run:
 
 
 def summarise(out: Run, config: Config, events: int, contact: int) -> dict[str, float]:
-    """Per-run metrics over steps 1..T (SPEC.md 8)."""
+    """Per-run metrics over steps 1..T (docs/model.md D16)."""
     tr, dt, threshold = out.traj, config.dynamics.dt, config.metrics.ttc_threshold
     after = range(1, len(tr["x"]))
     gaps = [g for s in after for g in tr["gap"][s] if not math.isnan(g)]

@@ -182,7 +182,7 @@ def test_collision_slowdown_follower_leader_and_several_pairs():
     assert (v == [[20.0, 10.0, 30.0, 15.0]]).all()  # input not modified
 
 
-# ---------------------------------------------------------------- neighbours (SPEC.md 2)
+# ---------------------------------------------------------------- neighbours (docs/model.md, step 2)
 
 
 def random_layout(rng, b, n, lanes):

@@ -71,7 +71,7 @@ def test_preset_smoke_run(name):
     assert later.decision.astype(str).isin(["imitation", "mutation"]).all()
     egt = later[later.policy == "egt"]
     assert (egt.p_imitation == config.evolution.p_imitation).all() and (egt.a_causal == 0).all()
-    # AV 1 is the front-most at t = 0 (SPEC.md 1), in its lane.
+    # AV 1 is the front-most at t = 0 (docs/model.md D13), in its lane.
     first = start[(start.policy == "cegt") & (start.run == 0)].set_index("vehicle")
     for lane in set(first.lane):
         in_lane = first[first.lane == lane]

@@ -3,7 +3,7 @@
 C_i(t) = w_c * corr(p_i(1..t-1), r_s,i(1..t-1)): the correlation between a vehicle's position history
 and its step-reward history. The paper's eq. 8 defines the reward deviation as r(t) - r(t), which is
 identically zero, and replicates the current reward into a constant vector (eq. 9), which makes the
-correlation 0/0; we correlate with the reward *history* instead (SPEC.md 4). The division by t in
+correlation 0/0; we correlate with the reward *history* instead (docs/model.md D1). The division by t in
 eq. 7 and 9 cancels in a correlation. The co-moments are updated with Welford's stable recurrences
 (Welford 1962; Chan, Golub and LeVeque 1983 for the co-moment), so no history is re-read; with a
 finite `causal.window` a ring buffer holds the window, whose moments are merged from

@@ -1,6 +1,6 @@
 """One typed, frozen configuration for a simulation, with units, validation and TOML in/out.
 
-Every constant of the paper and of SPEC.md is a field here, with its unit and default. A
+Every constant of the paper and of docs/model.md is a field here, with its unit and default. A
 configuration is data only: it is read from TOML (never executed) and validated field by field, so
 a bad value is reported by name with the range it must lie in.
 """

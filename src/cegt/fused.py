@@ -3,7 +3,7 @@ BLOCK steps.
 
 `simulate.step` composes numpy functions and the policy's `decide`; each of its few hundred calls
 costs microseconds of dispatch, which at a few vehicles per run is most of the step. Here the same
-step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; SPEC.md 6 for lane-change starts) runs as one
+step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; docs/model.md step 8 for lane-change starts) runs as one
 compiled loop over runs, in the same order of IEEE operations as its numpy twin (sums over vehicles
 follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
 (tests/test_fused.py). What depends on the draws alone is made for a block of steps beforehand:
@@ -392,7 +392,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
         total_sum[b] = total_sum[b] + total
         c_bar[b] = c_bar_b
         out_r[0, b], out_r[1, b], out_r[2, b], out_r[3, b] = c_bar_b, e_causal, n_pairs, fresh
-        # 6. Lane-change starts (SPEC.md 6): both new gaps >= max(d_safe, time_gap * v); MOBIL's.
+        # 6. Lane-change starts (docs/model.md, step 8): both new gaps >= max(d_safe, time_gap * v); MOBIL's.
         for i in range(n):
             if is_idm:
                 if moves[i]:

@@ -1,4 +1,4 @@
-"""Measured quantities (SPEC.md 8): time-to-collision (eq. 30) and the per-run and per-vehicle summaries.
+"""Measured quantities (docs/model.md D15-D16): time-to-collision (eq. 30) and the per-run and per-vehicle summaries.
 
 Pure functions of recorded arrays; the simulator calls them, figures and tables read their output.
 """
@@ -36,7 +36,7 @@ def ttc_signed(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) ->
 
 def counted(collision_count: str, events: np.ndarray, contact: np.ndarray) -> np.ndarray:
     """What the `collisions` columns add up (`metrics.collision_count`): the entries into contact
-    (`events`, SPEC.md 7, the default), or the steps in contact of each pair (`contact`), as eq.
+    (`events`, the default), or the steps in contact of each pair (`contact`), as eq.
     31's Collision_ij(t) = 1 at every step of contact and eq. 15's sum over steps count them."""
     return contact if collision_count == "contact_steps" else events
 

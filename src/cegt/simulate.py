@@ -25,7 +25,7 @@ from .road import Neighbours, gather, lane_neighbours, neighbours, period_of, sp
 from .state import State, initial_state
 from .storage import POOL
 
-# ---------------------------------------------------------------- lane changes (eq. 27-28, SPEC 6)
+# ---------------------------------------------------------------- lane changes (eq. 27-28, docs/model.md D14)
 
 
 def advance_lane_changes(state: State, dt: float, duration: float):
@@ -46,7 +46,7 @@ def lateral(config: Config, lane: np.ndarray, target: np.ndarray, elapsed: np.nd
 
 def gap_acceptance(config: Config, x: np.ndarray, v: np.ndarray, lane: np.ndarray,
                    target: np.ndarray, desired: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """SPEC.md 6: a lane changer starts with probability R_lane if both new gaps are big enough.
+    """docs/model.md, step 8: a lane changer starts with probability R_lane if both new gaps are big enough.
 
     Needed gap to the new leader and the new follower: max(d_safe, lc_time_gap * own speed).
     """

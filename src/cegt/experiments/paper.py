@@ -1,4 +1,4 @@
-"""The paper's experiments as data (SPEC.md 9), and a resumable runner over local processes.
+"""The paper's experiments as data (Section IV of the paper), and a resumable runner over local processes.
 
 Each experiment is a (scenario, policies, runs, overrides) spec; its results go to
 `DIR/data/NAME/`, a results folder like `cegt simulate` writes. A folder counts as finished when its

@@ -1,4 +1,4 @@
-"""EGT: Algorithm 1 without the causal module: A_causal = 0, P_imitation fixed (SPEC.md 5)."""
+"""EGT: Algorithm 1 without the causal module: A_causal = 0, P_imitation fixed (docs/model.md D12)."""
 
 from __future__ import annotations
 

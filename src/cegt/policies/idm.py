@@ -1,4 +1,4 @@
-"""IDM + MOBIL: the Intelligent Driver Model for speeds and MOBIL for lane changes (SPEC.md 5).
+"""IDM + MOBIL: the Intelligent Driver Model for speeds and MOBIL for lane changes (docs/baselines.md).
 
 A reference driver that is not in the paper. Longitudinal control is the Intelligent Driver Model
 (Treiber, Hennecke and Helbing 2000, Phys. Rev. E 62, 1805; the form with s1 = 0 and the max(0, .)

@@ -1,6 +1,6 @@
 """Nash: every vehicle of a run is a player of a one-shot speed game, solved for a pure equilibrium.
 
-The benchmark of SPEC.md 5, after the non-cooperative driving games of Hang et al. (2020, IEEE TVT
+The benchmark of docs/baselines.md, after the non-cooperative driving games of Hang et al. (2020, IEEE TVT
 69(12)). A player's strategies are CEGT's mutation grid: its own speed v + (-range .. +range) in
 `evolution.trial_step` increments, trials outside [v_min, v_max] excluded (eq. 23-24). Its payoff is
 selfish: R_safety at the gap predicted from its leader's *chosen* speed (eq. 11), R_efficiency
@@ -209,7 +209,7 @@ class Equilibrium:
 
 
 def solve(obs: Observation, config: Config) -> Equilibrium:
-    """Iterated simultaneous best response from "keep the current speed" (SPEC.md 5).
+    """Iterated simultaneous best response from "keep the current speed" (docs/baselines.md).
 
     Round k computes every player's best response to profile s_k. If no one changes, s_k is an
     equilibrium and the run has converged after k rounds; otherwise s_{k+1} is the responses.

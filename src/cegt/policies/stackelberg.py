@@ -1,6 +1,6 @@
 """Stackelberg: leader-follower speed games along each lane, with a mispredicted follower style.
 
-The benchmark of SPEC.md 5, after the Stackelberg driving games of Hang et al. (2020, IEEE TVT
+The benchmark of docs/baselines.md, after the Stackelberg driving games of Hang et al. (2020, IEEE TVT
 69(12)), where a driver's cost weights safety against efficiency according to its driving style and
 the leader optimises against the follower's optimal reaction predicted with an *assumed* style.
 

@@ -175,7 +175,7 @@ def driven_config(config: Config) -> Config:
 def sumo_seed(seed: int, runs: np.ndarray) -> int:
     """SUMO's --seed for a simulation of `runs`: a function of (seed, run) for a single run, so
     that the random parts of SUMO's drivers (Krauss' dawdling, speed factors) depend only on the
-    run, as everything else does (SPEC.md, Randomness)."""
+    run, as everything else does (docs/model.md, Randomness)."""
     key = int(seed) * 1_000_003 + (int(runs[0]) if len(runs) == 1 else -1)
     return key % (2 ** 31 - 1)
 

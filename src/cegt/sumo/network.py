@@ -14,7 +14,7 @@ lanes lie at the same coordinates either way; with the engine driving, SUMO make
 its own (the bridge moves lane changers with moveToXY), and on single-lane edges SUMO's lane
 changer has nothing to examine, which halves the cost of a SUMO step (docs/sumo.md, Throughput).
 
-Vehicles are inserted exactly at the engine's initial state (SPEC.md 1, `cegt.state.initial_state`):
+Vehicles are inserted exactly at the engine's initial state (docs/model.md D13, `cegt.state.initial_state`):
 `depart="0"`, explicit `departPos` (SUMO's position is the front bumper: x + length / 2),
 `departSpeed` and `departLane`, and `insertionChecks="none"` so that SUMO never moves or delays one.
 """
