@@ -298,3 +298,28 @@ def test_beside_shows_both_presets_in_the_summary(paper_dir, tmp_path):
     assert len(seen["images"]) == len(FIGURES) + 2 * len(KEY_FIGURES)
     assert all(complete and w > 0 for _, complete, w, h in seen["images"])
     assert seen["errors"] == [] and seen["outside_requests"] == []
+
+
+def test_beside_twice_shows_default_literal_and_calibrated(paper_dir, tmp_path):
+    """`--beside A --beside B`: three presets side by side (issue: default, literal and
+    calibrated), in the summary and in comparison.csv, default first."""
+    literal = tmp_path / "literal"
+    assert main(["paper", "--out", str(literal), "--preset", "literal", *SMALL]) == 0
+    out = tmp_path / "calibrated"
+    assert main(["paper", "--out", str(out), "--preset", "calibrated", "--beside",
+                 str(paper_dir), "--beside", str(literal), *SMALL]) == 0
+    page = (out / "report.html").read_text()
+    _check_summary(page, {"default": pd.read_csv(paper_dir / "reproduction.csv"),
+                          "calibrated": pd.read_csv(out / "reproduction.csv"),
+                          "literal": pd.read_csv(literal / "reproduction.csv")})
+    summary = page[page.index("id='summary'"):page.index("id='table'")]
+    at = [summary.index(f"<div class='label'>{lab}</div>")
+          for lab in ("default", "calibrated", "literal")]
+    assert at == sorted(at)
+    both = pd.read_csv(out / "comparison.csv")
+    for lab in ("default", "calibrated", "literal"):
+        assert f"verdict ({lab})" in both.columns
+    mine = pd.read_csv(literal / "reproduction.csv")
+    assert both["verdict (literal)"].tolist() == mine["verdict"].tolist()
+    assert main(["paper", "--out", str(out), "--preset", "calibrated", "--beside",
+                 str(literal), "--beside", str(literal), *SMALL]) == 2  # named twice

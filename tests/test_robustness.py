@@ -63,7 +63,7 @@ def check_numbers(results: cegt.Results) -> None:
             drivers = v.driver if "driver" in v.columns else v.policy
             has_evo = (drivers.astype(str).isin(EVOLUTIONARY)
                        .groupby([v.policy.astype(str), v.run]).any())
-            evo = pd.Series(list(zip(runs.policy.astype(str), runs.run)),
+            evo = pd.Series(list(zip(runs.policy.astype(str), runs.run, strict=True)),
                             index=runs.index).map(has_evo).astype(bool)
             assert values[evo].between(0, 1).all() and values[~evo].isna().all()
         else:

@@ -100,9 +100,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="case presets: default (case1, case2) or NAME for case1-NAME, case2-NAME, "
                          "e.g. literal (every equation as written), calibrated (from `cegt "
                          "calibrate`) or paper (one-step look-ahead, unbounded acceleration)")
-    pp.add_argument("--beside", default=None, metavar="DIR",
+    pp.add_argument("--beside", action="append", default=None, metavar="DIR",
                     help="another `cegt paper` folder whose reproduction table is shown beside "
-                         "this one (comparison.csv|md and a report section)")
+                         "this one (comparison.csv|md and a report section); repeat for more")
     pp.add_argument("--quiet", action="store_true", help="no progress bars")
 
     se = sub.add_parser("sensitivity", help="sweep one configuration field (or a grid of two) "
@@ -190,9 +190,9 @@ def _parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("report", help="rebuild figures, table and report of a `cegt paper` folder")
     rp.add_argument("folder", help="output folder of `cegt paper`")
-    rp.add_argument("--beside", default=None, metavar="DIR",
+    rp.add_argument("--beside", action="append", default=None, metavar="DIR",
                     help="another `cegt paper` folder whose reproduction table is shown beside "
-                         "this one")
+                         "this one; repeat for more")
     rp.add_argument("--quiet", action="store_true", help="no progress bars")
 
     an = sub.add_parser("animate", help="a GIF of one run seen from above")
@@ -482,17 +482,20 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def _beside(path: str | None, out: Path) -> Path | None:
-    """--beside DIR: a finished `cegt paper` folder other than the output folder."""
-    if path is None:
-        return None
-    beside = Path(path)
-    if not (beside / "reproduction.csv").is_file() or not (beside / "job.json").is_file():
-        raise UsageError(f"--beside {path}: not a finished `cegt paper` folder (no "
-                         "reproduction.csv and job.json)")
-    if beside.resolve() == out.resolve():
-        raise UsageError(f"--beside {path}: is the output folder itself")
-    return beside
+def _beside(paths: list[str] | None, out: Path) -> list[Path]:
+    """--beside DIR (repeatable): finished `cegt paper` folders other than the output folder."""
+    folders = []
+    for path in paths or []:
+        beside = Path(path)
+        if not (beside / "reproduction.csv").is_file() or not (beside / "job.json").is_file():
+            raise UsageError(f"--beside {path}: not a finished `cegt paper` folder (no "
+                             "reproduction.csv and job.json)")
+        if beside.resolve() == out.resolve():
+            raise UsageError(f"--beside {path}: is the output folder itself")
+        if any(beside.resolve() == f.resolve() for f in folders):
+            raise UsageError(f"--beside {path}: named twice")
+        folders.append(beside)
+    return folders
 
 
 def cmd_report(args) -> int:

@@ -1,4 +1,4 @@
-"""Measured quantities (docs/model.md D15-D16): time-to-collision (eq. 30) and the per-run and per-vehicle summaries.
+"""Measured quantities (docs/model.md D15-D16): time-to-collision (eq. 30), per-run and per-vehicle summaries.
 
 Pure functions of recorded arrays; the simulator calls them, figures and tables read their output.
 """

@@ -1,4 +1,4 @@
-"""Lanes, occupancy and neighbours: leader and follower lookup by one sort per step (docs/model.md, Order of one step).
+"""Lanes, occupancy and neighbours: leader and follower lookup by one sort per step (docs/model.md).
 
 A vehicle occupies its lane, and while it changes lanes also its target lane. Each occupied
 (vehicle, lane) is an *entry*; entries are sorted by (lane, x) once, and a vehicle's leader in a lane

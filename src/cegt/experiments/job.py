@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -71,6 +71,8 @@ CODE = {"figures": _PACKAGE / "viz" / "figures.py", "style": _PACKAGE / "viz" / 
         "results": _PACKAGE / "results.py"}
 LIBRARIES = ("matplotlib", "numpy", "pandas", "scipy")
 
+Beside = Path | Sequence[Path] | None  # --beside: no folder, one, or several
+
 
 @dataclass(frozen=True)
 class Job:
@@ -96,7 +98,7 @@ class Job:
 
 def run_paper(out: Path, job: Job, workers: int = 1, progress: bool = True,
               log: Callable[[str], None] = print, scheduler: str | None = None,
-              beside: Path | None = None) -> Path:
+              beside: Beside = None) -> Path:
     """Run (or resume) every experiment, then build the outputs; returns the report's path."""
     from tqdm import tqdm
 
@@ -178,7 +180,7 @@ def load_sumo(out: Path, job: Job) -> dict[str, Results] | None:
 
 
 def build_outputs(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
-                  progress: bool = True, beside: Path | None = None,
+                  progress: bool = True, beside: Beside = None,
                   sumo_data: Mapping[str, Results] | None = None, force: bool = False) -> Path:
     """Figures, reproduction table and report from the experiments' results (no simulation).
     `sumo_data`: the SUMO section's results (`paper_sumo`), None where there are none.
@@ -189,6 +191,7 @@ def build_outputs(out: Path, data: Mapping[str, Results], job: Job, simulated_s:
     An experiment's tables are read only when an output that draws on them is rebuilt, and when
     nothing at all has changed the plotting code is not even imported."""
     start = time.perf_counter()
+    beside = besides(beside)
     (out / MANIFEST).unlink(missing_ok=True)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     for folder in (out, out / "figures"):  # what a killed run was writing
@@ -221,7 +224,7 @@ def build_outputs(out: Path, data: Mapping[str, Results], job: Job, simulated_s:
 
 
 def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float, start: float,
-           progress: bool, beside: Path | None, sumo_data: Mapping[str, Results] | None,
+           progress: bool, beside: list[Path], sumo_data: Mapping[str, Results] | None,
            judged: list, sources: dict[str, str], note: str | None, stamps: Stamps) -> list[str]:
     """Rebuild each output whose inputs or files changed; returns the names of the figures."""
     from tqdm import tqdm
@@ -269,16 +272,20 @@ def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
     table = read_table(out / "reproduction.csv")
     ours = job.preset
     tables, figure_folders = {ours: table}, {ours: figures_dir}
-    if beside is not None:
-        other_job, other_table = load_table(beside)
-        ours, theirs = _labels(job, out, other_job, beside)
-        order = sorted((ours, theirs), key=lambda label: label != "default")
-        tables = {label: table if label == ours else other_table for label in order}
-        figure_folders = {label: figures_dir if label == ours else beside / "figures"
-                          for label in order}
+    if beside:
+        others = [load_table(folder) for folder in beside]
+        labels = _labels(job, out, [other for other, _ in others], beside)
+        ours = labels[0]
+        found = {labels[0]: (table, figures_dir)}
+        found.update({label: (other_table, folder / "figures") for label, (_, other_table), folder
+                      in zip(labels[1:], others, beside, strict=True)})
+        order = sorted(found, key=lambda label: label != "default")  # default first, then as given
+        tables = {label: found[label][0] for label in order}
+        figure_folders = {label: found[label][1] for label in order}
         comparison_files = ["comparison.csv", "comparison.md"]
-        comparison_inputs = _digest("comparison", order, _frame_digest(table),
-                                    _frame_digest(other_table), _code(CODE["reproduction"]))
+        comparison_inputs = _digest("comparison", order,
+                                    [_frame_digest(t) for t in tables.values()],
+                                    _code(CODE["reproduction"]))
         if not stamps.fresh("comparison", comparison_inputs, comparison_files):
             both = comparison_table(tables)
             write_text(out / "comparison.csv", to_csv(both))
@@ -291,7 +298,7 @@ def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
                            if (folder / f"{n}.png").is_file()}
                    for label, folder in figure_folders.items()}
     report_inputs = _digest(
-        "report", sources, note, str(beside) if beside is not None else None,
+        "report", sources, note, [str(folder) for folder in beside],
         _code(CODE["report"], CODE["job"], CODE["results"]),
         {label: _frame_digest(t) for label, t in tables.items()},
         sha256(out / "sumo_collisions.csv") if judged else None,
@@ -307,8 +314,8 @@ def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
                                 for label, t in tables.items()}, key_figures, captions,
                                own=ours)
         extra = []
-        if beside is not None:
-            extra.append((f"Reproduction table at the {' and the '.join(tables)} constants",
+        if beside:
+            extra.append((f"Reproduction table at the {', the '.join(tables)} constants",
                           comparison_html(comparison_table(tables), list(tables), beside)))
         if judged:
             sumo_table = pd.read_csv(out / "sumo_collisions.csv",
@@ -325,13 +332,20 @@ def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
     return list(FIGURES)
 
 
-def _beside_inputs(beside: Path | None) -> dict | None:
-    """What the outputs read from the --beside folder: its job, its table, its key figures."""
+def besides(beside: Beside) -> list[Path]:
+    """The --beside folders as a list (none, one or several)."""
     if beside is None:
+        return []
+    return [Path(beside)] if isinstance(beside, (str, Path)) else [Path(f) for f in beside]
+
+
+def _beside_inputs(beside: list[Path]) -> list[dict] | None:
+    """What the outputs read from the --beside folders: their jobs, tables and key figures."""
+    if not beside:
         return None
     files = [JOB_FILE, "reproduction.csv"] + [f"figures/{n}.png" for n in KEY_FIGURES]
-    return {"folder": str(beside), "files": {f: sha256(beside / f) if (beside / f).is_file()
-                                             else None for f in files}}
+    return [{"folder": str(folder), "files": {f: sha256(folder / f) if (folder / f).is_file()
+                                              else None for f in files}} for folder in beside]
 
 
 # ---------------------------------------------------------------- what is up to date
@@ -435,7 +449,7 @@ def _headline(table: pd.DataFrame) -> pd.DataFrame | None:
         return None
 
 
-def rebuild(out: Path, progress: bool = True, beside: Path | None = None) -> Path:
+def rebuild(out: Path, progress: bool = True, beside: Beside = None) -> Path:
     """`cegt report DIR`: rebuild every figure, table and the page from DIR/data without
     simulating (whether or not they are up to date)."""
     job, data = load_job(out)
@@ -456,10 +470,13 @@ def load_table(folder: Path):
     return job, table
 
 
-def _labels(job: Job, out: Path, other: Job, beside: Path) -> tuple[str, str]:
-    if job.preset != other.preset:
-        return job.preset, other.preset
-    return str(out), str(beside)
+def _labels(job: Job, out: Path, others: list[Job], beside: list[Path]) -> list[str]:
+    """This folder's label, then each --beside folder's: the presets, or, where two folders
+    share a preset, the folders' paths."""
+    presets = [job.preset] + [other.preset for other in others]
+    if len(set(presets)) == len(presets):
+        return presets
+    return [str(out)] + [str(folder) for folder in beside]
 
 
 def comparison_markdown(table, labels: list[str]) -> str:

@@ -256,8 +256,8 @@ def build_report(table: pd.DataFrame, figures: list[FigureEntry], configs: dict[
     return "\n".join(parts)
 
 
-def comparison_html(table: pd.DataFrame, labels: list[str], other: Path) -> str:
-    """The reproduction table of this folder beside another's (`--beside`), verdicts coloured."""
+def comparison_html(table: pd.DataFrame, labels: list[str], others: list[Path]) -> str:
+    """The reproduction table of this folder beside others' (`--beside`), verdicts coloured."""
     head = ["claim", "figure", "paper"] + [f"{w} ({lab})" for lab in labels
                                            for w in ("ours", "verdict")]
     rows = []
@@ -272,8 +272,9 @@ def comparison_html(table: pd.DataFrame, labels: list[str], other: Path) -> str:
         f"{html.escape(lab)}: " + ", ".join(
             f"{(table[f'verdict ({lab})'] == k).sum()} {k}"
             for k in ("reproduced", "not reproduced", "not comparable")) for lab in labels)
-    return (f"<p>The same claims judged by the same rules on the results of this folder and of "
-            f"<code>{html.escape(str(other))}</code> ({counts}).</p><table><thead><tr>"
+    return ("<p>The same claims judged by the same rules on the results of this folder and of "
+            + ", ".join(f"<code>{html.escape(str(o))}</code>" for o in others)
+            + f" ({counts}).</p><table><thead><tr>"
             + "".join(f"<th>{html.escape(c)}</th>" for c in head)
             + f"</tr></thead><tbody>{''.join(rows)}</tbody></table>")
 
