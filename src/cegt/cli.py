@@ -392,11 +392,17 @@ def cmd_paper(args) -> int:
     return 0
 
 
-def _report_point(quiet: bool):
-    """on_done for the resumable studies: one line per finished or skipped point."""
+def _report_point(quiet: bool, total: int | None = None):
+    """on_done for the resumable studies: one line per finished or skipped point, counted as
+    [k/total] when the total is given."""
+    finished = []
+
     def on_done(exp, skipped):
+        finished.append(exp.name)
         if not quiet:
-            print(f"  {exp.name}: {'complete, skipped' if skipped else 'done'}", flush=True)
+            count = f"[{len(finished)}/{total}] " if total else ""
+            print(f"  {count}{exp.name}: {'complete, skipped' if skipped else 'done'}",
+                  flush=True)
     return on_done
 
 
@@ -448,15 +454,8 @@ def cmd_readings(args) -> int:
     if not args.quiet:
         for note in study.missing:
             print(f"cegt readings: left out, not in this version: {note}")
-    finished = []
-
-    def on_done(exp, skipped):
-        finished.append(exp.name)
-        if not args.quiet:
-            print(f"  [{len(finished)}/{cells}] {exp.name}: "
-                  f"{'complete, skipped' if skipped else 'done'}", flush=True)
     start = time.perf_counter()
-    data = run_study(study, out, args.workers, args.scheduler, on_done)
+    data = run_study(study, out, args.workers, args.scheduler, _report_point(args.quiet, cells))
     written = write_outputs(study, data, out)
     if not args.quiet:
         print(f"cegt readings: {cells} cells in {time.perf_counter() - start:.1f} s; "

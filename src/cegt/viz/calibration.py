@@ -48,34 +48,52 @@ def projections_figure(history: list[dict], summary: dict,
     """The objective against each searched field; `fields`: (key, default value, log axis) of
     each, in the search's order (the experiment's to say: viz imports none of it)."""
     cols = 5
-    rows = int(np.ceil(len(fields) / cols))
-    fig = style.new_figure(2.3 * cols, 1.9 * rows + 0.4)
-    axes = fig.subplots(rows, cols, sharey=True).ravel()
-    objective = _floor(np.array([r["objective"] for r in history], float))
-    phases = np.array([_phase(r) for r in history])
+    fig, axes, objective, phases = projection_panels(history, len(fields), cols, 2.3)
     for ax, (key, default, log) in zip(axes, fields, strict=False):
         x = np.array([r[key] for r in history], float)
-        for phase in ("lhs", "poll"):
-            mask = phases == phase
-            ax.scatter(x[mask], objective[mask], s=5, color=PHASE_COLORS[phase], alpha=0.7)
-        ax.scatter([default], [_floor(np.array([history[0]["objective"]]))[0]], marker="x",
-                   color="black", s=30, zorder=4)
-        ax.scatter([summary["values"][key]], [max(summary["objective"], 1e-3)], marker="*",
-                   color="#D55E00", s=70, zorder=5)
+        project(ax, x, phases, objective, history, default, summary["values"][key],
+                summary["objective"], key, 8)
         if log:
             ax.set_xscale("log")
             ax.xaxis.set_minor_formatter(NullFormatter())
-        ax.set_yscale("log")
-        ax.set_title(key, fontsize=8)
-        style.finish_axes(ax)
-        ax.tick_params(labelsize=7)
-    for ax in axes[len(fields):]:
+    finish_projections(fig, axes, len(fields), cols, "objective")
+    return fig
+
+
+def projection_panels(history: list[dict], panels: int, cols: int, width: float):
+    """(figure, axes, floored objective, phase) of a projections figure of `panels` panels,
+    `cols` a row, each `width` inches wide."""
+    rows = int(np.ceil(panels / cols))
+    fig = style.new_figure(width * cols, 1.9 * rows + 0.4)
+    axes = fig.subplots(rows, cols, sharey=True).ravel()
+    objective = _floor(np.array([r["objective"] for r in history], float))
+    return fig, axes, objective, np.array([_phase(r) for r in history])
+
+
+def project(ax, x: np.ndarray, phases: np.ndarray, objective: np.ndarray, history: list[dict],
+            default: float, best: float, best_objective: float, title: str, size: int) -> None:
+    """One panel of a projections figure: every evaluation's objective against its value `x` of
+    one field (by phase), the defaults (x, evaluation 0) and the best point (star)."""
+    for phase in ("lhs", "poll"):
+        mask = phases == phase
+        ax.scatter(x[mask], objective[mask], s=5, color=PHASE_COLORS[phase], alpha=0.7)
+    ax.scatter([default], [_floor(np.array([history[0]["objective"]]))[0]], marker="x",
+               color="black", s=30, zorder=4)
+    ax.scatter([best], [max(best_objective, 1e-3)], marker="*", color="#D55E00", s=70, zorder=5)
+    ax.set_yscale("log")
+    ax.set_title(title, fontsize=size)
+    style.finish_axes(ax)
+    ax.tick_params(labelsize=7)
+
+
+def finish_projections(fig, axes, used: int, cols: int, what: str) -> None:
+    """Hide the unused panels, label the rows and title a projections figure."""
+    for ax in axes[used:]:
         ax.set_visible(False)
     for ax in axes[::cols]:
         ax.set_ylabel("J (log)", fontsize=8)
-    fig.suptitle("objective against each searched field (grey: Latin hypercube, blue: pattern "
+    fig.suptitle(f"{what} against each searched field (grey: Latin hypercube, blue: pattern "
                  "search, x: defaults, star: best)", fontsize=9)
-    return fig
 
 
 def render_calibration(history: list[dict], summary: dict, folder: Path,

@@ -155,14 +155,10 @@ def readings_html(table: pd.DataFrame, markdown: str, png: Path) -> str:
 def gaps_projections_figure(history: list[dict], summary: dict, space: tuple, defaults: tuple):
     """`cegt calibrate --objective gaps`: the objective against every searched field; a switch
     (a category, a field with `options`) is drawn at its option's position, jittered."""
-    from .calibration import PHASE_COLORS, _floor, _phase
+    from .calibration import finish_projections, project, projection_panels
 
     cols = 6
-    rows = int(np.ceil(len(space) / cols))
-    fig = style.new_figure(2.2 * cols, 1.9 * rows + 0.4)
-    axes = fig.subplots(rows, cols, sharey=True).ravel()
-    objective = _floor(np.array([r["objective"] for r in history], float))
-    phases = np.array([_phase(r) for r in history])
+    fig, axes, objective, phases = projection_panels(history, len(space), cols, 2.2)
     jitter = np.random.Generator(np.random.PCG64(0)).uniform(-0.15, 0.15, len(history))
     for ax, dim, default in zip(axes, space, defaults, strict=False):
         if hasattr(dim, "options"):
@@ -177,23 +173,9 @@ def gaps_projections_figure(history: list[dict], summary: dict, space: tuple, de
             x = np.array([r[dim.key] for r in history], float)
             if dim.log:
                 ax.set_xscale("log")
-        for phase in ("lhs", "poll"):
-            mask = phases == phase
-            ax.scatter(x[mask], objective[mask], s=5, color=PHASE_COLORS[phase], alpha=0.7)
-        ax.scatter([pos(default)], [_floor(np.array([history[0]["objective"]]))[0]], marker="x",
-                   color="black", s=30, zorder=4)
-        ax.scatter([pos(summary["values"][dim.key])], [max(summary["objective"], 1e-3)],
-                   marker="*", color="#D55E00", s=70, zorder=5)
-        ax.set_yscale("log")
-        ax.set_title(dim.key, fontsize=7)
-        style.finish_axes(ax)
-        ax.tick_params(labelsize=7)
-    for ax in axes[len(space):]:
-        ax.set_visible(False)
-    for ax in axes[::cols]:
-        ax.set_ylabel("J (log)", fontsize=8)
-    fig.suptitle("gaps objective against each searched field (grey: Latin hypercube, blue: "
-                 "pattern search, x: defaults, star: best)", fontsize=9)
+        project(ax, x, phases, objective, history, pos(default), pos(summary["values"][dim.key]),
+                summary["objective"], dim.key, 7)
+    finish_projections(fig, axes, len(space), cols, "gaps objective")
     return fig
 
 
