@@ -20,9 +20,9 @@ from . import causal, dynamics, fused, lanechange, metrics, rewards
 from .config import Config
 from .policies.base import Decision, Observation, Policy, complete
 from .policies.mixed import Mixed
-from .random import Draws, Purpose, normal
+from .random import Draws, Purpose
 from .road import Neighbours, gather, lane_neighbours, neighbours, period_of, spacing, wrap
-from .state import State, initial_state
+from .state import State, initial_state, run_style
 from .storage import POOL
 
 # ---------------------------------------------------------------- lane changes (eq. 27-28, docs/model.md D14)
@@ -464,6 +464,14 @@ def _add_block_adjustment(config: Config, recorder: Recorder, noise: np.ndarray,
     return c_bar[-1]
 
 
+def start(config: Config, seed: int, runs: np.ndarray) -> tuple[State, Neighbours]:
+    """The state at t = 0 of the given runs, with each vehicle's leader, and its neighbours."""
+    state = initial_state(config, seed, runs)
+    nb = neighbours(state.x, state.lane, state.target_lane, config.vehicles.length,
+                    period_of(config.road))
+    return replace(state, leader=nb.leader), nb
+
+
 def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                    on_step: Callable[[], None] | None = None,
                    advance: Advance | None = None, sink: Sink | None = None) -> BatchResult:
@@ -478,12 +486,9 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
     runs = np.asarray(runs, dtype=np.int64)
     if isinstance(policy, Mixed):  # drivers per vehicle: this batch's assignment
         policy = policy.for_batch(seed, runs)
-    state = initial_state(config, seed, runs)
+    state, nb = start(config, seed, runs)
     b, n = state.shape
     y, vy, ay = lateral(config, state.lane, state.target_lane, state.lc_elapsed)
-    nb = neighbours(state.x, state.lane, state.target_lane, config.vehicles.length,
-                    period_of(config.road))
-    state = replace(state, leader=nb.leader)
     recorder = Recorder(config, (b, n), sink)
     recorder.add(0, {"c_bar": np.zeros(b), "e_causal": np.zeros(b),
                      "colliding_pairs": np.zeros(b, np.int64),
@@ -503,7 +508,7 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                     on_step()
         loop.release()
         return recorder.result(runs)
-    style = config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
+    style = run_style(config, seed, runs)
     for _ in range(config.n_steps):
         state, rec = step(config, policy, state, seed, runs, style, advance)
         counted = metrics.counted(config.metrics.collision_count, rec.events, rec.pairs)

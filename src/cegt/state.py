@@ -12,7 +12,7 @@ import numpy as np
 
 from .causal import Moments
 from .config import Config
-from .random import Purpose, uniform
+from .random import Purpose, normal, uniform
 
 
 @dataclass(frozen=True)
@@ -132,3 +132,9 @@ def initial_state(config: Config, seed: int, runs: np.ndarray) -> State:
         c_bar=np.zeros(b),
         c_low=np.zeros(b), c_high=np.zeros(b), contact_keys=np.zeros(0, dtype=np.int64),
         total_reward_sum=np.zeros(b))
+
+
+def run_style(config: Config, seed: int, runs: np.ndarray) -> np.ndarray:
+    """(runs,) relative error of the follower style Stackelberg's leaders predict, one draw per
+    run at step 0: sd `stackelberg.style_error` (docs/baselines.md)."""
+    return config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)

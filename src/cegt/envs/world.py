@@ -20,10 +20,9 @@ from ..config import mixes
 from ..policies import registry
 from ..policies.base import Decision, DecisionKind, Observation
 from ..policies.mixed import Mixed, assignment, drivers_of
-from ..random import Draws, Purpose, normal
-from ..road import neighbours, period_of
-from ..simulate import lateral, step
-from ..state import State, initial_state
+from ..random import Draws
+from ..simulate import lateral, start, step
+from ..state import State, run_style
 from .options import Options, run_index
 
 
@@ -99,10 +98,7 @@ class World:
         self.runs = run_index(self.env_index, self.episode)
         runs = self.runs[mask]
         config = self.config
-        fresh = initial_state(config, self.seed, runs)
-        nb = neighbours(fresh.x, fresh.lane, fresh.target_lane, config.vehicles.length,
-                        period_of(config.road))
-        fresh = replace(fresh, leader=nb.leader)
+        fresh, _ = start(config, self.seed, runs)
         if mixes(config):
             codes = assignment(config, self.options.traffic, self.seed, runs) + 1
         else:
@@ -112,8 +108,7 @@ class World:
         codes[:, self.egos] = ego_code  # the agent (or ego_driver: actions unused)
         codes[:, self.egos[self.released]] = 1
         self.codes[mask] = codes
-        self.style[mask] = config.stackelberg.style_error * normal(self.seed, runs, 0, 0,
-                                                                    Purpose.STYLE_ERROR)
+        self.style[mask] = run_style(config, self.seed, runs)
         self._bind()
         self.state = self._scatter(fresh, mask)
 

@@ -32,8 +32,9 @@ from .. import causal, rewards
 from ..config import Config
 from ..policies import registry
 from ..policies.base import DecisionKind, Observation
-from ..random import Draws, Purpose, normal
+from ..random import Draws, Purpose
 from ..road import gather, neighbours
+from ..state import run_style
 
 
 @dataclass
@@ -83,8 +84,7 @@ def _observe(road, shadow: Shadow) -> tuple[Observation, Draws, np.ndarray]:
     r = config.rewards
     coop = rewards.cooperation(n, r.gamma, r.lam, np.zeros((1, 1)), np.zeros((1, 1)),
                                draws.uniform(Purpose.COOPERATION))
-    style = config.stackelberg.style_error * normal(shadow.seed, np.zeros(1, np.int64), 0, 0,
-                                                    Purpose.STYLE_ERROR)
+    style = run_style(config, shadow.seed, np.zeros(1, np.int64))
     obs = Observation(x=x, v=speed, y=y, lane=lane, target_lane=target, desired_lane=target,
                       leader=nb.leader, follower=nb.follower, gap=nb.gap,
                       gap_behind=nb.gap_behind,
