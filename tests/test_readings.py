@@ -14,6 +14,7 @@ import pytest
 
 import cegt
 from cegt import fused
+from cegt.config import readings_set
 from cegt.experiments.paper import preset_cases
 from cegt.policies import make_policy
 from cegt.rewards import look_ahead
@@ -66,10 +67,10 @@ def test_literal_presets_follow_the_reference(engine_paths, scenario):
 def test_defaults_keep_the_compiled_step_and_every_switch_leaves_it():
     base = cegt.preset("case1")
     policy = make_policy("cegt", base)
-    assert fused.readings(base) == []
+    assert readings_set(base) == []
     for sections in SWITCHES.values():
         config = with_(base, **sections)
-        assert fused.readings(config), sections
+        assert readings_set(config), sections
         assert not fused.supports(config, policy, None)
 
 

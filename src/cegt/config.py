@@ -28,11 +28,11 @@ class ConfigError(ValueError):
 
 
 def _f(default, unit: str = "", *, gt=None, ge=None, le=None, lt=None, allow_inf=False,
-       choices=None, doc: str = ""):
-    """A field with its unit, its allowed range and a one-line meaning (shown by `cegt config`)."""
-    meta = dict(unit=unit, gt=gt, ge=ge, le=le, lt=lt, allow_inf=allow_inf, choices=choices, doc=doc)
-    if isinstance(default, tuple):
-        return field(default=default, metadata=meta)
+       choices=None, doc: str = "", reading: bool = False):
+    """A field with its unit, its allowed range and a one-line meaning (shown by `cegt config`);
+    `reading`: a reading switch of docs/model.md (Readings), which only the numpy step follows."""
+    meta = dict(unit=unit, gt=gt, ge=ge, le=le, lt=lt, allow_inf=allow_inf, choices=choices, doc=doc,
+                reading=reading)
     return field(default=default, metadata=meta)
 
 
@@ -92,10 +92,11 @@ class Rewards:
     safety_horizon: float = _f(1.0, "s", gt=0, doc="look-ahead of the predicted gap d")
     safety_horizon_steps: int = _f(0, "steps", ge=0,
                                    doc="look-ahead as a number of time steps (horizon = steps * "
-                                       "dynamics.dt, so it follows dt); 0: safety_horizon seconds")
+                                       "dynamics.dt, so it follows dt); 0: safety_horizon seconds",
+                                   reading=True)
     penalty_in_trials: bool = _f(True, doc="score CEGT/EGT trial speeds with P_collision where the "
                                            "predicted gap means contact; false: Algorithm 1's "
-                                           "r_temp without it")
+                                           "r_temp without it", reading=True)
 
 
 @dataclass(frozen=True)
@@ -107,12 +108,13 @@ class Causal:
     window: int = _f(0, "steps", ge=0, doc="history window of the correlation; 0 = whole history")
     adjustment: str = _f("mean", choices=("mean", "own"),
                          doc="influence in A_causal (eq. 16): the run's mean C_bar or each "
-                             "vehicle's own C_i")
+                             "vehicle's own C_i", reading=True)
     reward_history: str = _f("step", choices=("step", "cumulative"),
                              doc="reward series correlated with positions (eq. 8-9): step "
-                                 "rewards or cumulative reward")
+                                 "rewards or cumulative reward", reading=True)
     positions: str = _f("raw", choices=("raw", "per_step"),
-                        doc="position series (eq. 7, 9): p(k), or p(k) / k normalised by its step")
+                        doc="position series (eq. 7, 9): p(k), or p(k) / k normalised by its step",
+                        reading=True)
 
 
 @dataclass(frozen=True)
@@ -144,10 +146,10 @@ class Collision:
                                 "passing through)")
     distance: str = _f("centre", choices=("centre", "gap"),
                        doc="distance compared with d_safe (eq. 31-32): between centres "
-                           "|x_i - x_j|, or the bumper gap |x_i - x_j| - vehicles.length")
+                           "|x_i - x_j|, or the bumper gap |x_i - x_j| - vehicles.length", reading=True)
     pairs: str = _f("any", choices=("any", "consecutive"),
                     doc="pairs that can collide: any two vehicles (eq. 32), or a vehicle and the "
-                        "one ahead of it only (d_i,i+1 of eq. 15, 29, Algorithm 2)")
+                        "one ahead of it only (d_i,i+1 of eq. 15, 29, Algorithm 2)", reading=True)
 
 
 @dataclass(frozen=True)
@@ -155,7 +157,7 @@ class Metrics:
     ttc_threshold: float = _f(4.0, "s", gt=0, doc="safety threshold on time-to-collision")
     collision_count: str = _f("events", choices=("events", "contact_steps"),
                               doc="what the `collisions` columns count: entries into contact, or "
-                                  "steps in contact per pair (eq. 15, 31)")
+                                  "steps in contact per pair (eq. 15, 31)", reading=True)
 
 
 @dataclass(frozen=True)
@@ -251,6 +253,14 @@ class Config:
 
 _SECTION_TYPES: dict[str, type] = get_type_hints(Config)
 SECTIONS: dict[str, type] = {f.name: _SECTION_TYPES[f.name] for f in fields(Config)}
+
+
+def readings_set(config: Config) -> list[str]:
+    """The reading switches (fields marked `reading`) set away from their defaults, as keys."""
+    defaults = Config()
+    return [f"{name}.{f.name}" for name in SECTIONS for f in fields(SECTIONS[name])
+            if f.metadata["reading"]
+            and getattr(getattr(config, name), f.name) != getattr(getattr(defaults, name), f.name)]
 
 
 # ---------------------------------------------------------------- conversion and validation

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import causal, kernels, lanechange
-from .config import Config
+from .config import Config, readings_set
 from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of, numba
 from .policies.base import DecisionKind, trial_offsets
@@ -41,20 +41,8 @@ def supports(config: Config, policy, advance) -> bool:
     """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
     window = config.causal.window
     return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT, IDMMobil)
-            and (window == 0 or window > config.n_steps) and not readings(config))
+            and (window == 0 or window > config.n_steps) and not readings_set(config))
 
-
-def readings(config: Config) -> list[str]:
-    """The reading switches set away from their defaults (docs/model.md, Readings), which the
-    compiled step does not implement: such runs take `simulate.step`."""
-    defaults = Config()
-    switches = (("rewards", "penalty_in_trials"), ("rewards", "safety_horizon_steps"),
-                ("collision", "distance"), ("collision", "pairs"),
-                ("metrics", "collision_count"), ("causal", "adjustment"),
-                ("causal", "reward_history"), ("causal", "positions"))
-    return [f"{section}.{name}" for section, name in switches
-            if getattr(getattr(config, section), name)
-            != getattr(getattr(defaults, section), name)]
 
 
 def _params(config: Config, n: int) -> np.ndarray:
