@@ -22,6 +22,7 @@ KEYS = {"case", "policy", "vehicles", "runs", "steps", "vehicle_steps_per_s", "p
     Case("highway", "nash", 30, 1, 5, 1),
     Case("highway", "cegt", 50, 1, 10, 1, "streamed"),
     Case("highway", "sumo-krauss", 30, 1, 5, 1),
+    Case("highway", "sumo-bridge", 30, 1, 5, 1),
     Case("case1", "limit", 4, 20, 10, 2),
     Case("highway", "mixed", 30, 1, 5, 1),
     Case("highway", "external", 30, 1, 5, 1),
@@ -31,7 +32,7 @@ def test_a_case_measures_throughput_and_memory(case):
     assert KEYS <= set(row)
     assert row["case"] == case.case and row["policy"] == case.policy
     if row["vehicle_steps_per_s"] is None:  # only a missing optional reference
-        assert case.policy == "sumo-krauss" and "pip install" in row["note"]
+        assert case.policy.startswith("sumo-") and "pip install" in row["note"]
         return
     assert row["vehicle_steps_per_s"] > 0 and row["peak_rss_mb"] > 0
     assert row["vehicle_steps_per_s"] == pytest.approx(
@@ -41,14 +42,15 @@ def test_a_case_measures_throughput_and_memory(case):
 def test_the_case_list_covers_every_policy_both_references_and_the_memory_run():
     full = bench.cases()
     assert {c.policy for c in full} == set(bench.POLICIES) | {
-        "reference", "sumo-krauss", "limit", "mixed", "external"}
+        "reference", "sumo-krauss", "sumo-bridge", "limit", "mixed", "external"}
     assert {c.policy for c in bench.cases(quick=True)} == {c.policy for c in full}
     assert sorted({c.vehicles for c in full if c.case == "highway"}) == [100, 1000, 10000]
     assert any(c.recording == "streamed" and c.vehicles == 10000 and c.steps == 1000 for c in full)
     assert all(c.runs == 1000 for c in full if c.case == "case1" and c.policy != "reference")
     assert {(c.case, c.policy, c.vehicles) for c in full} >= {
         ("case1", "limit", 4), ("highway", "mixed", 1000), ("highway", "external", 1000),
-        ("highway", "sumo-krauss", 1000), ("highway", "stackelberg", 10000)}
+        ("highway", "sumo-krauss", 1000), ("highway", "sumo-bridge", 1000),
+        ("highway", "stackelberg", 10000)}
 
 
 def test_the_mixed_case_mixes_and_the_external_case_drives_with_the_example():
@@ -94,6 +96,7 @@ def test_the_ratios_are_computed_from_the_rows_of_the_run():
             _row("highway", "cegt", 1000, 300.0), _row("highway", "idm", 1000, 600.0),
             _row("highway", "mixed", 1000, 150.0), _row("highway", "external", 1000, 90.0),
             _row("highway", "sumo-krauss", 1000, 50.0),
+            _row("highway", "sumo-bridge", 1000, 40.0),
             _row("highway", "cegt", 10000, 1.0, "streamed"),  # not a memory run: ignored
             _row("highway", "stackelberg", 10000, None)]  # not measured
     got = {(r["ratio"], r["where"]): (r["value"], r["met"]) for r in bench.ratios(rows)}
@@ -105,6 +108,7 @@ def test_the_ratios_are_computed_from_the_rows_of_the_run():
         ("idm/sumo-krauss", "highway, 1000 vehicles"): (12.0, True),
         ("stackelberg/sumo-krauss", "highway, 10000 vehicles"): (None, None),
         ("external/sumo-krauss", "highway, 1000 vehicles"): (1.8, False),
+        ("sumo-bridge/sumo-krauss", "highway, 1000 vehicles"): (0.8, False),
         ("mixed/slower pure", "highway, 1000 vehicles"): (0.5, False),
         ("cegt/limit", "case1, 4 vehicles"): (0.4, False)}
     assert all(r["target"].startswith(">= ") for r in bench.ratios(rows))

@@ -46,7 +46,7 @@ MIXED = ("drivers.share=0.3", "drivers.background=idm")  # 30 % CEGT among IDM
 @dataclass(frozen=True)
 class Case:
     case: str  # case1 | highway
-    policy: str  # a policy, "reference", "sumo-krauss", "limit", "mixed" or "external"
+    policy: str  # a policy, "reference", "sumo-krauss", "sumo-bridge", "limit", "mixed", "external"
     vehicles: int
     runs: int
     steps: int
@@ -75,6 +75,8 @@ def cases(quick: bool = False) -> list[Case]:
             out += [Case("highway", "mixed", n, 1, 100, reps),
                     Case("highway", "external", n, 1, 100, reps)]
         out.append(Case("highway", "sumo-krauss", n, 1, 100, reps))
+        if n == 1000:  # CEGT deciding, SUMO moving the same vehicles (the bridge)
+            out.append(Case("highway", "sumo-bridge", n, 1, 100, reps))
     # The memory target: 10,000 vehicles for 1,000 steps, every step streamed to Parquet.
     out.append(Case("highway", "cegt", 10000, 1, 100 if quick else 1000, 1, "streamed"))
     return out
@@ -155,6 +157,13 @@ def measure(case: Case) -> dict:
         krauss = sumo.bridge.krauss_seconds
         times = [krauss(config, runs) for _ in range(case.repetitions)]
         note = "SUMO Krauss through libsumo, same road and vehicles"
+    elif case.policy == "sumo-bridge":
+        if not sumo.available():
+            return missing("SUMO extra not installed: pip install 'cegt[sumo]'")
+        bridge = sumo.bridge.bridge_seconds
+        times = [bridge(config, runs, make_policy("cegt", config))
+                 for _ in range(case.repetitions)]
+        note = "CEGT deciding through the SUMO bridge (SUMO moves), same road and vehicles"
     elif case.recording == "streamed":
         simulate(config, duration=0.1)  # compile and warm up
         with tempfile.TemporaryDirectory() as tmp:
@@ -193,6 +202,8 @@ TARGETS = (
      (("highway", "sumo-krauss", 10000),), 1.0),
     ("external/sumo-krauss", ("highway", "external", 1000), (("highway", "sumo-krauss", 1000),),
      2.0),
+    ("sumo-bridge/sumo-krauss", ("highway", "sumo-bridge", 1000),
+     (("highway", "sumo-krauss", 1000),), 0.9),
     ("mixed/slower pure", ("highway", "mixed", 1000),
      (("highway", "cegt", 1000), ("highway", "idm", 1000)), 1 / 1.5),
     ("cegt/limit", ("case1", "cegt", 4), (("case1", "limit", 4),), 0.6),

@@ -651,3 +651,17 @@ def krauss_seconds(config: Config, runs: np.ndarray) -> float:
         run_batch(ls, home, config, "sumo-krauss", None, np.asarray(runs, dtype=np.int64),
                   Path(tmp), Options(ssm=False), timing)
     return timing.sumo_step
+
+
+def bridge_seconds(config: Config, runs: np.ndarray, policy: Policy) -> float:
+    """Seconds of the bridge's step loop with `policy` deciding and SUMO moving the vehicles.
+
+    The other side of `cegt bench`'s bridge target: SUMO's step, the commands and reads, and the
+    engine's step, on the same road and initial states as `krauss_seconds`.
+    """
+    ls, home = load_libsumo()
+    timing = Timing()
+    with tempfile.TemporaryDirectory() as tmp:
+        run_batch(ls, home, config, policy.name, policy, np.asarray(runs, dtype=np.int64),
+                  Path(tmp), Options(ssm=False), timing)
+    return timing.total
