@@ -26,6 +26,9 @@ KEYS = {"case", "policy", "vehicles", "runs", "steps", "vehicle_steps_per_s", "p
     Case("case1", "limit", 4, 20, 10, 2),
     Case("highway", "mixed", 30, 1, 5, 1),
     Case("highway", "external", 30, 1, 5, 1),
+    Case("rl", "cegt", 21, 3, 2, 1),
+    Case("rl", "engine", 21, 3, 2, 1),
+    Case("rl", "highway-env", 21, 1, 2, 1),
 ])
 def test_a_case_measures_throughput_and_memory(case):
     row = json.loads(json.dumps(measure(case)))
@@ -35,14 +38,21 @@ def test_a_case_measures_throughput_and_memory(case):
         assert case.policy.startswith("sumo-") and "pip install" in row["note"]
         return
     assert row["vehicle_steps_per_s"] > 0 and row["peak_rss_mb"] > 0
+    frames = bench.bench_rl.FRAMES if case.case == "rl" else 1  # engine steps per env step
     assert row["vehicle_steps_per_s"] == pytest.approx(
-        case.vehicles * case.runs * case.steps / row["seconds"], rel=1e-3)
+        case.vehicles * case.runs * case.steps * frames / row["seconds"], rel=1e-3)
+    if case.case == "rl":
+        assert row["env_steps_per_s"] == pytest.approx(case.runs * case.steps / row["seconds"],
+                                                       rel=1e-3)
 
 
 def test_the_case_list_covers_every_policy_both_references_and_the_memory_run():
     full = bench.cases()
     assert {c.policy for c in full} == set(bench.POLICIES) | {
-        "reference", "sumo-krauss", "sumo-bridge", "limit", "mixed", "external"}
+        "reference", "sumo-krauss", "sumo-bridge", "limit", "mixed", "external", "highway-env",
+        "engine"}
+    assert {(c.policy, c.runs) for c in full if c.case == "rl"} == {
+        ("highway-env", 1), ("cegt", 1024), ("engine", 1024), ("cegt", 1)}
     assert {c.policy for c in bench.cases(quick=True)} == {c.policy for c in full}
     assert sorted({c.vehicles for c in full if c.case == "highway"}) == [100, 1000, 10000]
     assert any(c.recording == "streamed" and c.vehicles == 10000 and c.steps == 1000 for c in full)
@@ -84,9 +94,9 @@ def test_the_limit_kernel_takes_the_best_trial_of_the_safety_and_efficiency_term
     assert not np.array_equal(v, state.v)  # the choice moved the speeds
 
 
-def _row(case, policy, vehicles, speed, recording="memory"):
+def _row(case, policy, vehicles, speed, recording="memory", runs=1):
     return {"case": case, "policy": policy, "vehicles": vehicles, "recording": recording,
-            "vehicle_steps_per_s": speed}
+            "runs": runs, "vehicle_steps_per_s": speed}
 
 
 def test_the_ratios_are_computed_from_the_rows_of_the_run():
@@ -97,6 +107,8 @@ def test_the_ratios_are_computed_from_the_rows_of_the_run():
             _row("highway", "mixed", 1000, 150.0), _row("highway", "external", 1000, 90.0),
             _row("highway", "sumo-krauss", 1000, 50.0),
             _row("highway", "sumo-bridge", 1000, 40.0),
+            _row("rl", "highway-env", 21, 10.0), _row("rl", "cegt", 21, 20_000.0, runs=1024),
+            _row("rl", "engine", 21, 25_000.0, runs=1024), _row("rl", "cegt", 21, 50.0),
             _row("highway", "cegt", 10000, 1.0, "streamed"),  # not a memory run: ignored
             _row("highway", "stackelberg", 10000, None)]  # not measured
     got = {(r["ratio"], r["where"]): (r["value"], r["met"]) for r in bench.ratios(rows)}
@@ -110,7 +122,10 @@ def test_the_ratios_are_computed_from_the_rows_of_the_run():
         ("external/sumo-krauss", "highway, 1000 vehicles"): (1.8, False),
         ("sumo-bridge/sumo-krauss", "highway, 1000 vehicles"): (0.8, False),
         ("mixed/slower pure", "highway, 1000 vehicles"): (0.5, False),
-        ("cegt/limit", "case1, 4 vehicles"): (0.4, False)}
+        ("cegt/limit", "case1, 4 vehicles"): (0.4, False),
+        ("rl 1024 envs/highway-env", "rl, 21 vehicles, 1024 envs"): (2000.0, True),
+        ("rl 1 env/highway-env", "rl, 21 vehicles, 1 envs"): (5.0, False),
+        ("rl env layer/engine", "rl, 21 vehicles, 1024 envs"): (0.8, True)}
     assert all(r["target"].startswith(">= ") for r in bench.ratios(rows))
     (mix,) = [r for r in bench.ratios(rows) if r["ratio"] == "mixed/slower pure"]
     assert mix["slower"] == "cegt"  # 300 against idm's 600

@@ -10,7 +10,9 @@ same road and vehicle count through libsumo (when the extra `cegt[sumo]` is inst
 `limit`, the bare 41-trial speed choice in one compiled loop (`cegt.bench_limit`): the ceiling of
 the rule on this machine. Beside the built-in drivers: `mixed` (30 % CEGT among IDM, the
 `[drivers]` section) and `external`, the example outside driver `examples/slow_follower.py` (when
-the source tree is present).
+the source tree is present); `sumo-bridge`, CEGT deciding while SUMO moves the vehicles. The `rl`
+cases (`cegt.bench_rl`) time the vector env cegt/Highway-v0 at 1,024 envs and at 1 env beside
+highway-env's highway-fast-v0 on its matched configuration (the RL extras installed).
 
 After the cases, `ratios` computes the targets of the engine issue from the rows of the same
 invocation (absolute figures drift with the host's load; ratios measured together much less), one
@@ -32,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import kernels, sumo
+from . import bench_rl, kernels, sumo
 from .api import resolve_config, simulate
 from .policies import make_policy
 from .results import write_text
@@ -77,6 +79,12 @@ def cases(quick: bool = False) -> list[Case]:
         out.append(Case("highway", "sumo-krauss", n, 1, 100, reps))
         if n == 1000:  # CEGT deciding, SUMO moving the same vehicles (the bridge)
             out.append(Case("highway", "sumo-bridge", n, 1, 100, reps))
+    # The RL targets: the vector env at 1,024 envs and at 1 env beside highway-env (bench_rl).
+    vehicles, steps = bench_rl.VEHICLES, 10 if quick else 30
+    out += [Case("rl", "highway-env", vehicles, 1, steps, reps),
+            Case("rl", "cegt", vehicles, 1024, 4 if quick else 20, reps),
+            Case("rl", "engine", vehicles, 1024, 4 if quick else 20, reps),
+            Case("rl", "cegt", vehicles, 1, 5 * steps, reps)]
     # The memory target: 10,000 vehicles for 1,000 steps, every step streamed to Parquet.
     out.append(Case("highway", "cegt", 10000, 1, 100 if quick else 1000, 1, "streamed"))
     return out
@@ -117,6 +125,8 @@ def measure(case: Case) -> dict:
     def missing(note: str) -> dict:
         return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None, "note": note}
 
+    if case.case == "rl":
+        return _measure_rl(case)
     policy = case.policy if case.policy in POLICIES else "cegt"
     note = ""
     if case.policy == "external":
@@ -179,14 +189,37 @@ def measure(case: Case) -> dict:
             batch = simulate_batch(config, p, 0, runs)
             times.append(time.perf_counter() - start)
             batch.release()  # as api.simulate does once its tables are made
+    return _row(case, times, case.vehicles * case.runs * config.n_steps, note)
+
+
+def _row(case: Case, times: list[float], vehicle_steps: int, note: str, **extra) -> dict:
     seconds = statistics.median(times)
-    vehicle_steps = case.vehicles * case.runs * config.n_steps
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return {**asdict(case), "seconds": round(seconds, 9),  # ns: the throughput below is exact to it
             "repetition_seconds": [round(t, 6) for t in times],  # in order: the first pays faults
             "vehicle_steps_per_s": round(vehicle_steps / seconds, 1),
             "peak_rss_mb": round(peak, 1), "kernels": "numba" if kernels.enabled() else "numpy",
-            **({"note": note} if note else {})}
+            **extra, **({"note": note} if note else {})}
+
+
+def _measure_rl(case: Case) -> dict:
+    """An RL case (bench_rl): `runs` is the number of envs, `steps` env steps per repetition."""
+    ok, why = (bench_rl.highway_env_available() if case.policy == "highway-env"
+               else bench_rl.available())
+    if not ok:
+        return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None, "note": why}
+    if case.policy == "highway-env":
+        times = [bench_rl.highway_env_seconds(case.steps) for _ in range(case.repetitions)]
+        note = "highway-env highway-fast-v0, one env, its IDM/MOBIL traffic, random actions"
+    elif case.policy == "engine":
+        times = [bench_rl.engine_seconds(case.runs, case.steps) for _ in range(case.repetitions)]
+        note = "the engine's step alone on the vector env's batch (no env layer)"
+    else:
+        times = [bench_rl.cegt_seconds(case.runs, case.steps) for _ in range(case.repetitions)]
+        note = f"cegt/Highway-v0 vector env, {case.runs} envs, CEGT traffic, random actions"
+    env_steps = case.runs * case.steps
+    return _row(case, times, env_steps * case.vehicles * bench_rl.FRAMES, note,
+                env_steps_per_s=round(env_steps / statistics.median(times), 4))
 
 
 # The targets of the engine issue as (name, numerator, denominators, target): each side a
@@ -207,17 +240,26 @@ TARGETS = (
     ("mixed/slower pure", ("highway", "mixed", 1000),
      (("highway", "cegt", 1000), ("highway", "idm", 1000)), 1 / 1.5),
     ("cegt/limit", ("case1", "cegt", 4), (("case1", "limit", 4),), 0.6),
+    # RL (issue 16): a fourth element is the number of envs.
+    ("rl 1024 envs/highway-env", ("rl", "cegt", 21, 1024), (("rl", "highway-env", 21, 1),),
+     1000.0),
+    ("rl 1 env/highway-env", ("rl", "cegt", 21, 1), (("rl", "highway-env", 21, 1),), 10.0),
+    ("rl env layer/engine", ("rl", "cegt", 21, 1024), (("rl", "engine", 21, 1024),), 0.5),
 )
 
 
 def ratios(rows: list[dict]) -> list[dict]:
     """The issue's ratios of vehicle-steps/s from the rows of one invocation (TARGETS), one dict
     each: value None (and met None) when a row is missing or was not measured."""
-    speed = {(r["case"], r["policy"], r["vehicles"]): r.get("vehicle_steps_per_s")
-             for r in rows if r.get("recording", "memory") == "memory"}
+    speed = {}
+    for r in rows:
+        if r.get("recording", "memory") == "memory" and "case" in r:
+            key = (r["case"], r["policy"], r["vehicles"])
+            speed[key] = r.get("vehicle_steps_per_s")
+            speed[key + (r.get("runs"),)] = r.get("vehicle_steps_per_s")
     out = []
     for name, top, bottoms, target in TARGETS:
-        where = f"{top[0]}, {top[2]} vehicles"
+        where = f"{top[0]}, {top[2]} vehicles" + (f", {top[3]} envs" if len(top) > 3 else "")
         mine, theirs = speed.get(top), [speed.get(b) for b in bottoms]
         row = {"ratio": name, "where": where, "value": None, "target": f">= {target:.3g}",
                "met": None}
