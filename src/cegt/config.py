@@ -18,6 +18,8 @@ from typing import Any, get_type_hints
 import tomli_w
 
 POLICY_NAMES = ("cegt", "egt", "nash", "stackelberg", "idm")  # the built-in drivers
+# How CEGT and EGT predict the leader when they score trial speeds (docs/model.md, E1).
+PREDICTION_MODELS = ("constant_velocity", "constant_acceleration", "idm")
 ENTRY_POINT_GROUP = "cegt.policies"  # where installed packages register their own drivers
 # A driver given as code: `package.module:Factory` (dotted identifiers on both sides).
 _CODE_NAME = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
@@ -28,11 +30,12 @@ class ConfigError(ValueError):
 
 
 def _f(default, unit: str = "", *, gt=None, ge=None, le=None, lt=None, allow_inf=False,
-       choices=None, doc: str = "", reading: bool = False):
+       choices=None, doc: str = "", reading: bool = False, numpy_only: bool = False):
     """A field with its unit, its allowed range and a one-line meaning (shown by `cegt config`);
-    `reading`: a reading switch of docs/model.md (Readings), which only the numpy step follows."""
+    `reading`: a reading switch of docs/model.md (Readings), which only the numpy step follows;
+    `numpy_only`: an extension (docs/model.md, Extensions) that only the numpy step follows yet."""
     meta = dict(unit=unit, gt=gt, ge=ge, le=le, lt=lt, allow_inf=allow_inf, choices=choices, doc=doc,
-                reading=reading)
+                reading=reading, numpy_only=numpy_only)
     return field(default=default, metadata=meta)
 
 
@@ -190,6 +193,26 @@ class Mobil:
 
 
 @dataclass(frozen=True)
+class Prediction:
+    """How CEGT and EGT predict the leader over the look-ahead h of eq. 11 when they score trial
+    speeds (docs/model.md, Extensions E1; not the paper's model). The horizon's length is the
+    look-ahead h itself (`rewards.safety_horizon` s, or `rewards.safety_horizon_steps` * dt);
+    `steps` cuts it into H sub-steps of h / H, the leader's model is integrated over them and the
+    scored gap is the least gap at their ends. The defaults (constant velocity, H = 1) are the
+    paper's scoring, bit for bit."""
+
+    model: str = _f("constant_velocity", choices=PREDICTION_MODELS,
+                    doc="the leader over the look-ahead: constant_velocity (holds its speed: the "
+                        "paper), constant_acceleration (keeps its last applied acceleration), "
+                        "idm (follows IDM, config.idm, behind its own leader at constant speed)",
+                    numpy_only=True)
+    steps: int = _f(1, "steps", ge=1, le=1000,
+                    doc="H, sub-steps of the look-ahead h (each h / H s; with h = 1 s and dt = "
+                        "0.1 s, H = 10 steps of dt); the scored gap is the least at their ends",
+                    numpy_only=True)
+
+
+@dataclass(frozen=True)
 class Run:
     policies: tuple[str, ...] = _f(("cegt",), "driver",
                                    doc="policies to compare on common runs: built-in (cegt, egt, "
@@ -239,6 +262,7 @@ class Config:
     stackelberg: Stackelberg = field(default_factory=Stackelberg)
     idm: IDM = field(default_factory=IDM)
     mobil: Mobil = field(default_factory=Mobil)
+    prediction: Prediction = field(default_factory=Prediction)
     run: Run = field(default_factory=Run)
     drivers: Drivers = field(default_factory=Drivers)
 
@@ -256,10 +280,12 @@ SECTIONS: dict[str, type] = {f.name: _SECTION_TYPES[f.name] for f in fields(Conf
 
 
 def readings_set(config: Config) -> list[str]:
-    """The reading switches (fields marked `reading`) set away from their defaults, as keys."""
+    """The fields only the numpy step follows, set away from their defaults, as keys: the reading
+    switches (marked `reading`) and the extensions not compiled yet (marked `numpy_only`: the
+    `prediction` section). fused.supports falls back to the numpy step when this is not empty."""
     defaults = Config()
     return [f"{name}.{f.name}" for name in SECTIONS for f in fields(SECTIONS[name])
-            if f.metadata["reading"]
+            if (f.metadata["reading"] or f.metadata["numpy_only"])
             and getattr(getattr(config, name), f.name) != getattr(getattr(defaults, name), f.name)]
 
 

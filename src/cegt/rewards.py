@@ -64,15 +64,21 @@ def contact_predicted(gap: np.ndarray, reach: float, length: float) -> np.ndarra
 
 def trial_terms(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_trial: np.ndarray,
                 ratio: np.ndarray) -> dict[str, np.ndarray]:
-    """The speed-dependent terms of the step reward of a vehicle choosing `v_trial`.
+    """The speed-dependent terms of the step reward of a vehicle choosing `v_trial`, the leader
+    holding its speed over the look-ahead (the paper): `terms_at` the gap `predicted_gap`."""
+    return terms_at(config, predicted_gap(gap, v_leader, v_trial, look_ahead(config)), ratio)
 
-    R_safety at the predicted gap, R_efficiency from `ratio` = v_trial / v_avg (speed_ratio),
-    plus the collision penalty if the predicted gap means contact (the step reward includes
-    P_collision for a colliding pair, so a trial that collides is scored with it; CEGT and EGT
-    drop it with `rewards.penalty_in_trials = false`, see policies.cegt.score_trials).
+
+def terms_at(config: Config, d: np.ndarray, ratio: np.ndarray) -> dict[str, np.ndarray]:
+    """The speed-dependent terms of a trial whose predicted gap to the leader is `d` (m).
+
+    R_safety at d, R_efficiency from `ratio` = v_trial / v_avg (speed_ratio), plus the collision
+    penalty if d means contact (the step reward includes P_collision for a colliding pair, so a
+    trial that collides is scored with it; CEGT and EGT drop it with `rewards.penalty_in_trials =
+    false`, see policies.cegt.score_trials). d comes from `predicted_gap` (the paper) or from a
+    prediction of the leader (policies.predict.scored_gap, docs/model.md E1).
     """
     r, veh = config.rewards, config.vehicles
-    d = predicted_gap(gap, v_leader, v_trial, look_ahead(config))
     reach = contact_distance(config.collision.d_safe, veh.length, config.collision.distance)
     return {
         "safety": safety(d, r.safety_base),

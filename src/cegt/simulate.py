@@ -95,11 +95,15 @@ def observe(config: Config, state: State, x: np.ndarray, lane, target, nb: Neigh
     v_leader = np.where(nb.leader >= 0, gather(state.v, nb.leader), 0.0)
     own = causal.influence(state.moments, config.causal.w_c) \
         if config.causal.adjustment == "own" else None  # C_i(t-1), as computed at the last step
+    second = gather(nb.leader, nb.leader, -1)  # the leader's leader, -1 for none
     return Observation(x=x, v=state.v, y=y, lane=lane, target_lane=target,
                        desired_lane=state.desired_lane, leader=nb.leader, follower=nb.follower,
                        gap=nb.gap, gap_behind=nb.gap_behind, v_leader=v_leader,
                        previous_reward=state.reward, c_bar=state.c_bar, cooperation=cooperation,
-                       style=style, influence=own)
+                       style=style, influence=own,
+                       a_leader=np.where(nb.leader >= 0, gather(state.a, nb.leader), 0.0),
+                       gap_of_leader=gather(nb.gap, nb.leader, np.inf),
+                       v_leader_of_leader=np.where(second >= 0, gather(state.v, second), 0.0))
 
 
 def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarray,

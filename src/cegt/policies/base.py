@@ -56,6 +56,11 @@ class Observation:
     cooperation: np.ndarray  # this step's R_cooperation draw of each vehicle (eq. 13)
     style: np.ndarray  # (runs,) relative style error of the run (Stackelberg's prediction)
     influence: np.ndarray | None = None  # C_i(t-1) of each vehicle, when causal.adjustment = own
+    # What a prediction of the leader needs (config.prediction, docs/model.md E1); simulate.observe
+    # fills them, an observation built elsewhere may leave them None.
+    a_leader: np.ndarray | None = None  # m/s^2, leader's acceleration in the last step, 0 for none
+    gap_of_leader: np.ndarray | None = None  # m, leader's bumper gap to its own leader, inf: none
+    v_leader_of_leader: np.ndarray | None = None  # m/s, its leader's speed, 0 for none
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -16,8 +16,9 @@ from .. import causal, kernels
 from ..config import Config
 from ..dynamics import contact_distance
 from ..random import Draws, Purpose
-from ..rewards import look_ahead, speed_ratio, trial_terms
+from ..rewards import look_ahead, speed_ratio, terms_at
 from ..road import gather, period_of, wrap
+from . import predict
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 
 _DENSE_LIMIT = 64  # up to this many vehicles, the vicinity search compares all pairs of a run
@@ -105,11 +106,15 @@ def trial_penalty(config: Config) -> float:
 def score_trials(obs: Observation, config: Config, trials: np.ndarray,
                  a_causal: np.ndarray) -> np.ndarray:
     """Full step reward of each trial speed (B, N, K), r_temp of Algorithm 1 with the collision
-    penalty of `trial_penalty`; -inf outside [v_min, v_max] (eq. 24)."""
+    penalty of `trial_penalty`; -inf outside [v_min, v_max] (eq. 24).
+
+    The gap is the one predicted at the look-ahead: the leader holding its speed (the paper:
+    d = g + (v_l - t) h, eq. 11), or as `config.prediction` predicts it (policies.predict)."""
     n = obs.shape[1]
     v_avg = (obs.v.sum(axis=1)[:, None, None] - obs.v[..., None] + trials) / n
-    terms = trial_terms(config, obs.gap[..., None], obs.v_leader[..., None], trials,
-                        speed_ratio(trials, v_avg))
+    d = predict.scored_gap(obs.gap[..., None], predict.leader_means(obs, config), trials,
+                           look_ahead(config), config.prediction.steps)
+    terms = terms_at(config, d, speed_ratio(trials, v_avg))
     collision = terms["collision"] if config.rewards.penalty_in_trials else \
         np.zeros_like(terms["collision"])
     score = (terms["safety"] + terms["efficiency"] + collision
@@ -125,6 +130,9 @@ def mutate(obs: Observation, config: Config, a_causal: np.ndarray) -> np.ndarray
     if kernels.enabled():
         r, dyn, veh = config.rewards, config.dynamics, config.vehicles
         reach = contact_distance(config.collision.d_safe, veh.length, config.collision.distance)
+        if not predict.is_default(config):
+            return predict.mutate_best_ahead(obs, config, obs.cooperation + a_causal, offsets,
+                                             trial_penalty(config), reach)
         return kernels.mutate_best(
             obs.v, obs.gap, obs.v_leader, obs.v.sum(axis=1), obs.cooperation + a_causal, offsets,
             obs.shape[1], look_ahead(config), r.safety_base, r.efficiency_base,
