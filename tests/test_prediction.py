@@ -85,11 +85,9 @@ def test_constant_velocity_one_step_is_todays_scoring_bit_for_bit(engine_paths):
 
 
 @pytest.mark.skipif(kernels.numba is None, reason="numba is not installed")
-@pytest.mark.parametrize("model", [CA, IDM, "constant_velocity"])
-@pytest.mark.parametrize("steps", [1, 3, 10])
+@pytest.mark.parametrize(("model", "steps"), [(m, h) for m in (CA, IDM) for h in (1, 3, 10)]
+                         + [("constant_velocity", 3), ("constant_velocity", 10)])
 def test_compiled_prediction_equals_the_numpy_scoring(engine_paths, model, steps):
-    if model == "constant_velocity" and steps == 1:
-        return  # the default: the test above
     rng = np.random.default_rng(steps)
     config = from_dict({"prediction": {"model": model, "steps": steps}})
     for _ in range(8):
@@ -234,9 +232,9 @@ def test_simulate_observe_fills_the_leader_fields():
 def test_the_compiled_step_falls_back_when_the_prediction_is_set():
     base = cegt.preset("case1")
     assert fused.supports(base, build("cegt", base), None) or not kernels.enabled()
-    for overrides in (["prediction.model=constant_acceleration"], ["prediction.steps=2"]):
-        config = apply_overrides(base, overrides)
-        assert readings_set(config) == [f"prediction.{overrides[0].split('.')[1].split('=')[0]}"]
+    for key, value in (("model", CA), ("steps", 2)):
+        config = apply_overrides(base, [f"prediction.{key}={value}"])
+        assert readings_set(config) == [f"prediction.{key}"]
         for name in ("cegt", "egt"):
             assert not fused.supports(config, build(name, config), None)
 
