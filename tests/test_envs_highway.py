@@ -55,3 +55,19 @@ def test_merge_env_runs_with_cegt_vehicles():
     env = run("merge-v0", "cegt.integrations.highway_env.CEGTVehicle", 2)
     others = [v for v in env.road.vehicles if isinstance(v, bridge.CEGTVehicle)]
     assert others and all(v.cegt_decisions > 0 for v in others if not v.crashed)
+
+
+def test_the_observation_carries_what_the_predictive_scoring_needs():
+    env = run("highway-fast-v0", "cegt.integrations.highway_env.CEGTVehicle", 2,
+              {"vehicles_count": 8})
+    shadow = env.road._cegt_shadow
+    obs, _, _ = bridge._observe(env.road, shadow)
+    vehicles = list(env.road.vehicles)
+    led = np.flatnonzero(obs.leader[0] >= 0)
+    assert led.size
+    for i in led:
+        lead = vehicles[obs.leader[0, i]]
+        assert obs.a_leader[0, i] == lead.action.get("acceleration", 0.0)
+        second = obs.leader[0, obs.leader[0, i]]
+        assert obs.gap_of_leader[0, i] == obs.gap[0, obs.leader[0, i]]
+        assert obs.v_leader_of_leader[0, i] == (vehicles[second].speed if second >= 0 else 0.0)

@@ -75,11 +75,14 @@ def _observe(road, shadow: Shadow) -> tuple[Observation, Draws, np.ndarray]:
     x = np.array([[v.position[0] for v in vehicles]])
     y = np.array([[v.position[1] for v in vehicles]])
     speed = np.array([[v.speed for v in vehicles]])
+    # The acceleration each vehicle applied at its last frame (highway-env's action dict).
+    accel = np.array([[float(getattr(v, "action", {}).get("acceleration", 0.0)) for v in vehicles]])
     lane = np.array([[v.lane_index[2] for v in vehicles]], dtype=np.int64)
     target = np.array([[getattr(v, "target_lane_index", v.lane_index)[2] for v in vehicles]],
                       dtype=np.int64)
     length = float(np.mean([v.LENGTH for v in vehicles]))
     nb = neighbours(x, lane, target, length, None)
+    second = gather(nb.leader, nb.leader, -1)  # the leader's leader, -1 for none
     draws = Draws(shadow.seed, np.zeros(1, np.int64), n, shadow.frame + 1)
     r = config.rewards
     coop = rewards.cooperation(n, r.gamma, r.lam, np.zeros((1, 1)), np.zeros((1, 1)),
@@ -90,7 +93,10 @@ def _observe(road, shadow: Shadow) -> tuple[Observation, Draws, np.ndarray]:
                       gap_behind=nb.gap_behind,
                       v_leader=np.where(nb.leader >= 0, gather(speed, nb.leader), 0.0),
                       previous_reward=shadow.reward, c_bar=shadow.c_bar, cooperation=coop,
-                      style=style)
+                      style=style,
+                      a_leader=np.where(nb.leader >= 0, gather(accel, nb.leader), 0.0),
+                      gap_of_leader=gather(nb.gap, nb.leader, np.inf),
+                      v_leader_of_leader=np.where(second >= 0, gather(speed, second), 0.0))
     return obs, draws, np.array([[bool(v.crashed) for v in vehicles]])
 
 
