@@ -474,19 +474,28 @@ def start(config: Config, seed: int, runs: np.ndarray) -> tuple[State, Neighbour
 
 def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                    on_step: Callable[[], None] | None = None,
-                   advance: Advance | None = None, sink: Sink | None = None) -> BatchResult:
+                   advance: Advance | None = None, sink: Sink | None = None,
+                   initial: State | None = None, correct: Advance | None = None) -> BatchResult:
     """Simulate the given global run indices together, recording as `config.run` says.
 
     `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. CEGT and
     EGT on the engine's own motion take the compiled step (`fused`), which gives the same bits.
     `sink` (see Recorder) receives the kept trajectory blocks instead of the result. A
     `policies.mixed.Mixed` (drivers per vehicle) is bound to the batch's runs and takes the numpy
-    step.
+    step. An outside source of the scene (a recorded scene, cegt.realtraffic) may give the state
+    at t = 0 (`initial`, in place of `state.initial_state`) and `correct`, a function applied to
+    the state after every step, before it is recorded (the recorded speeds of replayed
+    vehicles); either takes the numpy step. Without them nothing changes.
     """
     runs = np.asarray(runs, dtype=np.int64)
     if isinstance(policy, Mixed):  # drivers per vehicle: this batch's assignment
         policy = policy.for_batch(seed, runs)
-    state, nb = start(config, seed, runs)
+    if initial is None:
+        state, nb = start(config, seed, runs)
+    else:
+        nb = neighbours(initial.x, initial.lane, initial.target_lane, config.vehicles.length,
+                        period_of(config.road))
+        state = replace(initial, leader=nb.leader)
     b, n = state.shape
     y, vy, ay = lateral(config, state.lane, state.target_lane, state.lc_elapsed)
     recorder = Recorder(config, (b, n), sink)
@@ -494,7 +503,7 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                      "colliding_pairs": np.zeros(b, np.int64),
                      "collision_events": np.zeros(b, np.int64)},
                  _snapshot(state, nb, y, vy, ay, None))
-    if fused.supports(config, policy, advance):
+    if initial is None and correct is None and fused.supports(config, policy, advance):
         loop = fused.Loop(config, policy, seed, runs, state)
         c_bar = np.zeros(b)  # C_bar of the step before the block
         while loop.step_index < config.n_steps:
@@ -511,6 +520,8 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
     style = run_style(config, seed, runs)
     for _ in range(config.n_steps):
         state, rec = step(config, policy, state, seed, runs, style, advance)
+        if correct is not None:
+            state = correct(state)
         counted = metrics.counted(config.metrics.collision_count, rec.events, rec.pairs)
         recorder.add(state.step, _step_row(state, rec),
                      _snapshot(state, rec.nb, rec.y, rec.vy, rec.ay, rec),
