@@ -58,6 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="results folder to write (trajectories are "
                                                    "streamed to it in row groups)")
     s.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _scene_arguments(s)
 
     so = sub.add_parser("sumo", help="run policies inside SUMO (needs the extra cegt[sumo]) and "
                         "let SUMO judge collisions and TTC")
@@ -207,6 +208,23 @@ def _parser() -> argparse.ArgumentParser:
     be.add_argument("--quick", action="store_true", help="fewer runs, vehicles and repetitions")
     be.add_argument("--json", default=None, metavar="FILE", help="also write the lines to FILE")
 
+    im = sub.add_parser("import", help="a CommonRoad scenario (extra cegt[commonroad]) as an "
+                        "editable preset for `cegt simulate --scenario PRESET.toml`")
+    im.add_argument("path", help="CommonRoad XML file (2018b or 2020a)")
+    im.add_argument("--out", required=True, help="preset TOML file to write")
+    _scene_arguments(im)
+
+    ch = sub.add_parser("compare-human", help="policies against the humans of recorded "
+                        "CommonRoad scenes (extra cegt[commonroad]): table, figures, HTML page")
+    ch.add_argument("paths", nargs="+", metavar="PATH.xml", help="CommonRoad XML files")
+    ch.add_argument("--policy", default="cegt,egt,nash,stackelberg,idm",
+                    help="policies, comma list (default cegt,egt,nash,stackelberg,idm)")
+    ch.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a configuration field in every scene (repeatable)")
+    ch.add_argument("--out", required=True, help="output folder")
+    ch.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    _scene_arguments(ch, controlled="all")
+
     sub.add_parser("scenarios", help="list the scenario presets")
 
     c = sub.add_parser("config", help="print the resolved configuration of a scenario as TOML")
@@ -214,6 +232,18 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     c.add_argument("--explain", action="store_true", help="list every field with unit and meaning")
     return p
+
+
+def _scene_arguments(p, controlled: str | None = None) -> None:
+    """--controlled and --background of the commands that read a CommonRoad scene."""
+    p.add_argument("--controlled", default=controlled, metavar="WHO",
+                   help="with a CommonRoad scene: the vehicles the policy drives: ego, all, "
+                        "none, share:F or vehicle numbers 1,2,5 (mapping.csv) (default: ego if "
+                        "the scene has a planning problem, else all)"
+                        + (f"; here {controlled}" if controlled else ""))
+    p.add_argument("--background", default="replay", choices=("replay", "idm"),
+                   help="with a CommonRoad scene: the other vehicles replayed as recorded "
+                        "(non-reactive) or driven by IDM (reactive) (default replay)")
 
 
 # ---------------------------------------------------------------- checks shared by commands
@@ -260,6 +290,11 @@ def cmd_simulate(args) -> int:
     from .api import resolve_config, simulate
 
     _check_run_args(args)
+    if _is_scene(args.scenario):
+        return _simulate_scene(args)
+    if args.controlled is not None or args.background != "replay":
+        raise UsageError("--controlled and --background: only with --scenario PATH.xml (a "
+                         "CommonRoad scene) or a preset written by `cegt import`")
     keep = [] if args.record_every is None else [f"run.record_every={args.record_every}"]
     keep = ["run.record_every=0"] if args.summary_only else keep
     config = resolve_config(args.scenario, args.policy, args.runs, args.seed, args.duration,
@@ -274,6 +309,83 @@ def cmd_simulate(args) -> int:
     if not args.quiet:
         with_pd_options(lambda: print(results.summary().round(3).to_string()))
         print(f"{total:,} vehicle-steps in {elapsed:.2f} s; results in {out}/")
+    return 0
+
+
+def _is_scene(scenario: str) -> bool:
+    """--scenario names a CommonRoad file, or a preset `cegt import` wrote."""
+    if scenario.lower().endswith(".xml"):
+        return True
+    from .realtraffic.preset import is_scene_preset
+
+    return is_scene_preset(scenario)
+
+
+def _simulate_scene(args) -> int:
+    from tqdm import tqdm
+
+    from .realtraffic import preset
+
+    if args.runs not in (None, 1) or args.batch_size is not None:
+        raise UsageError("--runs / --batch-size: a recorded scene is one run")
+    job = preset.resolve(args.scenario, args.policy, args.seed, args.duration, args.overrides,
+                         args.controlled, args.background)
+    out = check_out_dir(args.out)
+    total = len(job.policies) * job.config.n_steps * job.config.vehicles.n_vehicles
+    start = time.perf_counter()
+    with tqdm(total=total, unit=" veh-steps", unit_scale=True, disable=args.quiet or None,
+              desc="simulate", file=sys.stderr) as bar:
+        run = preset.run(job, bar.update)
+    preset.save(run, out)
+    if not args.quiet:
+        with_pd_options(lambda: print(run.results.summary().round(3).to_string()))
+        print(f"{total:,} vehicle-steps in {time.perf_counter() - start:.2f} s; results in "
+              f"{out}/ (mapping.csv: our vehicle numbers and CommonRoad ids)")
+    return 0
+
+
+def cmd_import(args) -> int:
+    from .realtraffic import preset
+
+    target = Path(args.out)
+    if target.suffix.lower() != ".toml":
+        raise UsageError(f"--out {args.out}: must end in .toml")
+    if target.is_dir() or not (target.parent.is_dir() or not target.parent.exists()):
+        raise UsageError(f"--out {args.out}: must be a file")
+    text = preset.preset_text(args.path, args.controlled, args.background)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    from .results import write_text
+
+    write_text(target, text)
+    print(f"cegt import: {target} (run it with cegt simulate --scenario {target} --out DIR)")
+    return 0
+
+
+def cmd_compare_human(args) -> int:
+    from tqdm import tqdm
+
+    from .realtraffic import extra
+
+    extra.require(args.paths[0])
+    from .realtraffic.human import prepare, run_compare
+
+    policies = [p.strip() for p in args.policy.split(",") if p.strip()]
+    if not policies:
+        raise UsageError(f"--policy {args.policy!r}: name at least one policy")
+    prepared = prepare(args.paths, policies, args.overrides)
+    out = check_out_dir(args.out)
+    total = sum((len(policies) + 1) * c.n_steps * c.vehicles.n_vehicles for _, c in prepared)
+    start = time.perf_counter()
+    with tqdm(total=total, unit=" veh-steps", unit_scale=True, disable=args.quiet or None,
+              desc="compare-human", file=sys.stderr) as bar:
+        out.mkdir(parents=True, exist_ok=True)
+        table = run_compare(prepared, policies, args.controlled, args.background, out,
+                            bar.update, arguments=vars(args))
+    if not args.quiet:
+        with_pd_options(lambda: print(table.round(3).to_string(index=False)))
+        print(f"cegt compare-human: {len(prepared)} scene(s) in "
+              f"{time.perf_counter() - start:.1f} s; {out}/comparison.md, "
+              f"{out}/compare-human.html")
     return 0
 
 
@@ -537,7 +649,8 @@ def cmd_animate(args) -> int:
 COMMANDS = {"simulate": cmd_simulate, "sumo": cmd_sumo, "paper": cmd_paper, "report": cmd_report,
             "animate": cmd_animate, "bench": cmd_bench, "scenarios": cmd_scenarios,
             "config": cmd_config, "sensitivity": cmd_sensitivity, "calibrate": cmd_calibrate,
-            "density": cmd_density, "readings": cmd_readings}
+            "density": cmd_density, "readings": cmd_readings, "import": cmd_import,
+            "compare-human": cmd_compare_human}
 
 
 # Commands that save each finished piece as they go, and skip it when rerun.
