@@ -16,7 +16,7 @@ PACKAGE = Path(cegt.__file__).parent
 CORE = ("config", "jit", "storage", "lanechange", "random", "rewards", "scenarios", "causal",
         "kernels", "road", "metrics", "state", "dynamics", "policies", "fused", "simulate",
         "results", "api")
-ABOVE_CORE = ("viz", "experiments", "sumo", "bench", "cli")
+ABOVE_CORE = ("viz", "experiments", "sumo", "realtraffic", "bench", "cli")
 
 
 def _modules() -> dict[str, Path]:
@@ -109,6 +109,13 @@ def test_the_core_never_imports_figures_experiments_or_front_ends():
 
 def test_figures_never_import_experiments():
     bad = {m: sorted(t for t in targets if _within(t, ("experiments",)))
+           for m, targets in EDGES.items() if _within(m, ("viz",))}
+    assert {m: t for m, t in bad.items() if t} == {}
+
+
+def test_figures_never_import_the_real_traffic_package():
+    """viz/realtraffic.py is told what to draw (docs/architecture.md)."""
+    bad = {m: sorted(t for t in targets if _within(t, ("realtraffic",)))
            for m, targets in EDGES.items() if _within(m, ("viz",))}
     assert {m: t for m, t in bad.items() if t} == {}
 

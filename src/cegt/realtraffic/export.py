@@ -76,8 +76,13 @@ def export_run(scene: Scene, trajectories: pd.DataFrame, policy: str, path: str 
         prediction = (TrajectoryPrediction(Trajectory(int(steps[1]), states), shape)
                       if states else None)
         kind = kinds.get(str(info.type), ObstacleType.CAR)
-        out.add_objects(DynamicObstacle(_obstacle_id(used, info.commonroad_id), kind, shape,
-                                        first, prediction))
+        wanted = _obstacle_id(used, info.commonroad_id)
+        try:  # keep the CommonRoad id where the scenario has not used it (the ego's may be)
+            out.add_objects(DynamicObstacle(wanted, kind, shape, first, prediction))
+        except ValueError:
+            fresh = out.generate_object_id()
+            used.add(fresh)
+            out.add_objects(DynamicObstacle(fresh, kind, shape, first, prediction))
     path = Path(path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

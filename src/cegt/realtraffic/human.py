@@ -10,6 +10,7 @@ configs/<scene>.toml (the resolved configuration), figures/*.png, compare-human.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 import warnings
@@ -37,9 +38,11 @@ def prepare(paths: list[str], policies: list[str], overrides: list[str] = ()) ->
         scene = load_scene(path)
         out.append((scene, apply_overrides(scene_config(scene), list(overrides))))
     names = [s.name for s, _ in out]
-    if len(set(names)) != len(names):
+    if len({s.path.resolve() for s, _ in out}) != len(out):
         raise compare_error(f"scene {next(n for n in names if names.count(n) > 1)} is named twice")
-    return out
+    # Scenes of the same benchmark id (synthetic ones) are told apart by their file names.
+    return [(dataclasses.replace(s, benchmark_id=f"{s.benchmark_id}-{s.path.stem}")
+             if names.count(s.name) > 1 else s, c) for s, c in out]
 
 
 def compare_error(text: str):

@@ -9,12 +9,14 @@ A scene run has the engine's fixed set of vehicles (every recorded vehicle and t
     background); it enters at its first recorded state (position, lane, speed) and from then on
     moves by the engine (eq. 1-2) until it passes the end of the road;
   - absent (before it enters, after it leaves): parked far behind the road (x = PARK - k *
-    PARK_SPACING for vehicle k) in lane -1, a lane no one else uses, so no vehicle sees it as a
-    leader or follower and no collision can involve it; its speed is the mean recorded speed of
+    PARK_SPACING for vehicle k + 1) in a lane of its own beyond the road's (lane n_lanes + k),
+    so no vehicle sees it as a leader or follower, it has none itself (so it is not held back
+    by the pass-through guard when it enters) and no collision can involve it; its speed is the mean recorded speed of
     the vehicles present at that step, so that the run's mean speed in the efficiency reward
     (eq. 12) stays that of the present vehicles. A vehicle leaving first moves on one step at its
     speed in lane -1 (so no follower is held behind a vanished leader by the pass-through guard),
-    then parks. The `present` mask says which vehicles are on the road at each step; every
+    then parks. (Lane -1 would hide a vehicle from the numpy neighbour search too, but the
+    compiled one counting-sorts by lane and needs lanes >= 0.) The `present` mask says which vehicles are on the road at each step; every
     comparison uses it.
 
 The ego vehicle of a planning problem has no recording beyond its initial state: when it is not
@@ -194,6 +196,7 @@ class Replayer:
     replayed: np.ndarray  # bool (vehicles,)
     dt: float
     road_end: float  # m: a driven vehicle leaves once its x passes it
+    n_lanes: int
     present: np.ndarray = field(init=False)  # (steps + 1, vehicles): who is on the road
     _now: np.ndarray = field(init=False)
     _entering: np.ndarray = field(init=False)
@@ -210,6 +213,7 @@ class Replayer:
         self._left = np.zeros(tr.n_vehicles, bool)
         self.first = tr.present.argmax(axis=0)
         self.park = PARK - PARK_SPACING * np.arange(tr.n_vehicles)
+        self.park_lane = self.n_lanes + np.arange(tr.n_vehicles, dtype=np.int64)
 
     def initial(self, config: Config, seed: int = 0) -> State:
         """The state at t = 0: recorded positions, lanes and speeds; absent vehicles parked."""
@@ -217,7 +221,7 @@ class Replayer:
         state = initial_state(config, seed, np.zeros(1, dtype=np.int64))
         here = tr.present[0]
         x = np.where(here, tr.s[0], self.park)[None]
-        lane = np.where(here, tr.lane[0], -1)[None].astype(np.int64)
+        lane = np.where(here, tr.lane[0], self.park_lane)[None].astype(np.int64)
         v = np.where(here, tr.v[0], self._parked_speed(0))[None]
         return dataclasses.replace(state, x=x, v=v, lane=lane, target_lane=lane.copy(),
                                    desired_lane=lane.copy(), lc_elapsed=np.full(x.shape, np.nan))
@@ -251,7 +255,7 @@ class Replayer:
         changes = changes + (follow & (new_lane != lane))
         x = np.where(placed, np.nan_to_num(tr.s[nxt]), x)
         x = np.where(absent, self.park, x)
-        lane = np.where(leaving | absent, -1, new_lane)
+        lane = np.where(leaving | absent, self.park_lane, new_lane)
         target = np.where(placed | leaving | absent, lane, target)
         elapsed = np.where(placed | leaving | absent, np.nan, elapsed)
         self._now, self._entering = now, entering
@@ -274,7 +278,7 @@ class Replayer:
         v = np.where(now, v, self._parked_speed(nxt))
         a = np.where(rep, (v - self._v_before) / self.dt, state.a[0])
         a = np.where(entering | ~now, 0.0, a)
-        lane = np.where(now, state.lane[0], -1)
+        lane = np.where(now, state.lane[0], self.park_lane)
         lane = np.where(rep, tr.lane[nxt], lane)
         fixed = rep | ~now
         target = np.where(fixed, lane, state.target_lane[0])
@@ -329,7 +333,8 @@ def simulate_scene(scene: Scene, policies: list[str] | tuple[str, ...], controll
     runs = np.zeros(1, dtype=np.int64)
     for name in names:
         replayed = np.array([d == REPLAY for d in plans[name]])
-        hooks = Replayer(tr, replayed, config.dynamics.dt, config.road.length)
+        hooks = Replayer(tr, replayed, config.dynamics.dt, config.road.length,
+                         config.road.n_lanes)
         on_step = None if progress is None else (lambda: progress(tr.n_vehicles))
         batch = simulate_batch(config, objects[name], seed, runs, on_step,
                                advance=hooks.advance, initial=hooks.initial(config, seed),
