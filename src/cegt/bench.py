@@ -75,6 +75,8 @@ def cases(quick: bool = False) -> list[Case]:
             out += [Case("highway", "mixed", n, 1, 100, reps),
                     Case("highway", "external", n, 1, 100, reps)]
         out.append(Case("highway", "sumo-krauss", n, 1, 100, reps))
+    # A recorded scene (extra cegt[commonroad]): 25 vehicles, 100 steps, beside the highway of 25.
+    out += [Case("realtraffic", "cegt", 25, 1, 100, reps), Case("highway", "cegt", 25, 1, 100, reps)]
     # The memory target: 10,000 vehicles for 1,000 steps, every step streamed to Parquet.
     out.append(Case("highway", "cegt", 10000, 1, 100 if quick else 1000, 1, "streamed"))
     return out
@@ -125,6 +127,8 @@ def measure(case: Case) -> dict:
         note = f"outside driver {policy} (numpy, one call per step), every vehicle"
     elif case.policy == "mixed":
         note = "30 % cegt among idm (" + ", ".join(MIXED) + ")"
+    if case.case == "realtraffic":
+        return _measure_scene(case)
     config = resolve_config(case.case, policy, case.runs, 0, case.steps * 0.1, case.overrides())
     runs = np.arange(case.runs)
     times = []
@@ -180,6 +184,43 @@ def measure(case: Case) -> dict:
             **({"note": note} if note else {})}
 
 
+def _measure_scene(case: Case) -> dict:
+    """A synthetic CommonRoad scene of `case.vehicles` vehicles over `case.steps` steps, written
+    with commonroad-io: the import (reading the XML and mapping it) and the simulation with every
+    vehicle driven by the policy (cegt.realtraffic, the numpy step with the replay hooks)."""
+    from .realtraffic import extra
+
+    if not extra.available():
+        return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None,
+                "note": "extra cegt[commonroad] not installed"}
+    from .realtraffic.load import load_scene
+    from .realtraffic.replay import simulate_scene
+    from .realtraffic.synthetic import build, traffic
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "scene.xml"
+        build(traffic(case.vehicles, case.steps), path)
+        load_scene(path)  # imports commonroad-io once
+        imports, times = [], []
+        for _ in range(case.repetitions):
+            start = time.perf_counter()
+            scene = load_scene(path)
+            imports.append(time.perf_counter() - start)
+        simulate_scene(scene, [case.policy], controlled="all")  # compile and warm up
+        for _ in range(case.repetitions):
+            start = time.perf_counter()
+            simulate_scene(scene, [case.policy], controlled="all")
+            times.append(time.perf_counter() - start)
+    seconds = statistics.median(times)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {**asdict(case), "seconds": round(seconds, 9),
+            "repetition_seconds": [round(t, 6) for t in times],
+            "vehicle_steps_per_s": round(case.vehicles * case.steps / seconds, 1),
+            "import_seconds": round(statistics.median(imports), 6),
+            "peak_rss_mb": round(peak, 1), "kernels": "numba" if kernels.enabled() else "numpy",
+            "note": "synthetic scene written by commonroad-io; simulation includes the tables"}
+
+
 # The targets of the engine issue as (name, numerator, denominators, target): each side a
 # (case, policy, vehicles) of the rows; with several denominators the slowest is taken (the mix
 # against the slower of its two pure runs). The ratio must be >= the target.
@@ -196,6 +237,7 @@ TARGETS = (
     ("mixed/slower pure", ("highway", "mixed", 1000),
      (("highway", "cegt", 1000), ("highway", "idm", 1000)), 1 / 1.5),
     ("cegt/limit", ("case1", "cegt", 4), (("case1", "limit", 4),), 0.6),
+    ("realtraffic/highway", ("realtraffic", "cegt", 25), (("highway", "cegt", 25),), 1.0),
 )
 
 

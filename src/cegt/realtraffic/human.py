@@ -23,11 +23,13 @@ import pandas as pd
 from ..config import Config, apply_overrides, dumps_toml
 from ..results import inside, version, write_manifest, write_text
 from . import compare
+from .extra import SceneError
 from .load import Scene, load_scene
 from .replay import HUMAN, scene_config, scene_record, simulate_scene
 
 
-def prepare(paths: list[str], policies: list[str], overrides: list[str] = ()) -> list[tuple[Scene, Config]]:
+def prepare(paths: list[str], policies: list[str],
+            overrides: list[str] = ()) -> list[tuple[Scene, Config]]:
     """Every scene loaded and configured (SceneError / ConfigError before anything is written)."""
     from ..policies import registry
 
@@ -39,16 +41,10 @@ def prepare(paths: list[str], policies: list[str], overrides: list[str] = ()) ->
         out.append((scene, apply_overrides(scene_config(scene), list(overrides))))
     names = [s.name for s, _ in out]
     if len({s.path.resolve() for s, _ in out}) != len(out):
-        raise compare_error(f"scene {next(n for n in names if names.count(n) > 1)} is named twice")
+        raise SceneError("a scene file is named twice")
     # Scenes of the same benchmark id (synthetic ones) are told apart by their file names.
     return [(dataclasses.replace(s, benchmark_id=f"{s.benchmark_id}-{s.path.stem}")
              if names.count(s.name) > 1 else s, c) for s, c in out]
-
-
-def compare_error(text: str):
-    from .extra import SceneError
-
-    return SceneError(text)
 
 
 def run_compare(prepared: list[tuple[Scene, Config]], policies: list[str], controlled: str,

@@ -11,13 +11,13 @@ A scene run has the engine's fixed set of vehicles (every recorded vehicle and t
   - absent (before it enters, after it leaves): parked far behind the road (x = PARK - k *
     PARK_SPACING for vehicle k + 1) in a lane of its own beyond the road's (lane n_lanes + k),
     so no vehicle sees it as a leader or follower, it has none itself (so it is not held back
-    by the pass-through guard when it enters) and no collision can involve it; its speed is the mean recorded speed of
-    the vehicles present at that step, so that the run's mean speed in the efficiency reward
-    (eq. 12) stays that of the present vehicles. A vehicle leaving first moves on one step at its
-    speed in lane -1 (so no follower is held behind a vanished leader by the pass-through guard),
-    then parks. (Lane -1 would hide a vehicle from the numpy neighbour search too, but the
-    compiled one counting-sorts by lane and needs lanes >= 0.) The `present` mask says which vehicles are on the road at each step; every
-    comparison uses it.
+    by the pass-through guard when it enters) and no collision can involve it; its speed is the
+    mean recorded speed of the vehicles present at that step, so that the run's mean speed in
+    the efficiency reward (eq. 12) stays that of the present vehicles. A vehicle leaving first
+    moves on one step at its speed, already in its parking lane (so no follower is held behind
+    a vanished leader by the pass-through guard), then parks. (Lane -1 would hide a vehicle from
+    the numpy neighbour search too, but the compiled one counting-sorts by lane and needs lanes
+    >= 0.) The `present` mask says which vehicles are on the road at each step; every comparison uses it.
 
 The ego vehicle of a planning problem has no recording beyond its initial state: when it is not
 controlled, IDM drives it. `replay` is not a driver name of the registry (it needs the recording,
@@ -62,8 +62,8 @@ def scene_config(scene: Scene, base: Config | None = None) -> Config:
     every recorded position; vehicles.length and collision.d_safe (which the defaults tie
     together) the median recorded length; collision.lateral_threshold 1 mm below the lane width
     (the defaults make them equal: vehicles side by side in adjacent lanes never touch, and the
-    1 mm keeps that true of lane centres k * width in floating point); dynamics.v_max at least the highest recorded speed
-    (rounded up, + 1 m/s) so that no replayed speed is clipped."""
+    1 mm keeps that true of lane centres k * width in floating point); dynamics.v_max at least
+    the highest recorded speed (rounded up, + 1 m/s) so that no replayed speed is clipped."""
     base = base or Config()
     tr, road = scene.tracks, scene.road
     if tr.n_steps < 1:
@@ -374,7 +374,8 @@ def scene_record(run: SceneRun) -> dict:
 
 
 def _commonroad_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version as dist_version
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
 
     try:
         return dist_version("commonroad-io")

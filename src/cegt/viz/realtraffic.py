@@ -128,7 +128,7 @@ def page(table: pd.DataFrame, figures: list[FigureEntry], meta: dict, path: Path
     """The self-contained HTML page (images inline, no script)."""
     cols = list(table.columns)
     key = figures[-1]
-    body = [f"<h1>Policies against the recorded humans</h1>",
+    body = ["<h1>Policies against the recorded humans</h1>",
             "<section class='summary' id='summary'><h2>Summary</h2>",
             f"<p class='lead'>{_lead(table)}</p>",
             table_html(table[table.scene == "total"] if (table.scene == "total").any()
