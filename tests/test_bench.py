@@ -54,7 +54,8 @@ def test_the_case_list_covers_every_policy_both_references_and_the_memory_run():
     assert {(c.policy, c.runs) for c in full if c.case == "rl"} == {
         ("highway-env", 1), ("cegt", 1024), ("engine", 1024), ("cegt", 1)}
     assert {c.policy for c in bench.cases(quick=True)} == {c.policy for c in full}
-    assert sorted({c.vehicles for c in full if c.case == "highway"}) == [100, 1000, 10000]
+    assert sorted({c.vehicles for c in full if c.case == "highway"}) == [25, 100, 1000, 10000]
+    assert ("realtraffic", "cegt", 25) in {(c.case, c.policy, c.vehicles) for c in full}
     assert any(c.recording == "streamed" and c.vehicles == 10000 and c.steps == 1000 for c in full)
     assert all(c.runs == 1000 for c in full if c.case == "case1" and c.policy != "reference")
     assert {(c.case, c.policy, c.vehicles) for c in full} >= {
@@ -125,7 +126,8 @@ def test_the_ratios_are_computed_from_the_rows_of_the_run():
         ("cegt/limit", "case1, 4 vehicles"): (0.4, False),
         ("rl 1024 envs/highway-env", "rl, 21 vehicles, 1024 envs"): (2000.0, True),
         ("rl 1 env/highway-env", "rl, 21 vehicles, 1 envs"): (5.0, False),
-        ("rl env layer/engine", "rl, 21 vehicles, 1024 envs"): (0.8, True)}
+        ("rl env layer/engine", "rl, 21 vehicles, 1024 envs"): (0.8, True),
+        ("realtraffic/highway", "realtraffic, 25 vehicles"): (None, None)}
     assert all(r["target"].startswith(">= ") for r in bench.ratios(rows))
     (mix,) = [r for r in bench.ratios(rows) if r["ratio"] == "mixed/slower pure"]
     assert mix["slower"] == "cegt"  # 300 against idm's 600
