@@ -51,8 +51,9 @@ def test_defaults_do_not_mix_and_keep_the_engine_path():
     policy = make_policy("cegt", mixed)
     assert isinstance(policy, Mixed) and policy.drivers == ("cegt", "idm")
     assert fused.supports(config, make_policy("cegt", config), None)
-    assert not fused.supports(mixed, policy, None)
-    assert not fused.supports(mixed, policy.for_batch(0, np.arange(2)), None)
+    assert fused.supports(mixed, policy, None)  # a mix of built-ins runs compiled (fused.Loop)
+    nash = config_of("case1", 'drivers.assign=["3-4=nash"]')
+    assert not fused.supports(nash, make_policy("cegt", nash).for_batch(0, np.arange(2)), None)
 
 
 # ---------------------------------------------------------------- the assignment

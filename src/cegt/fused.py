@@ -1,21 +1,48 @@
-"""The compiled step of CEGT, EGT and IDM/MOBIL: one call advances every run of a batch by up to
-BLOCK steps.
+"""The compiled step: named phases of Algorithm 2 over the whole batch, each run's vehicles driven
+by their own driver (CEGT, EGT, IDM/MOBIL compiled; any other driver decided from outside).
 
 `simulate.step` composes numpy functions and the policy's `decide`; each of its few hundred calls
 costs microseconds of dispatch, which at a few vehicles per run is most of the step. Here the same
-step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; docs/model.md step 8 for lane-change starts) runs as one
-compiled loop over runs, in the same order of IEEE operations as its numpy twin (sums over vehicles
-follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
-(tests/test_fused.py). What depends on the draws alone is made for a block of steps beforehand:
-the normal draws (kernels.normal_grid, one vectorised loop) and the imitation thresholds on A_causal
-(causal.imitation_threshold, the form of eq. 17 both paths decide with); the recorded P_imitation
-(numpy's tanh) is made afterwards.
+step of Algorithm 2 (eq. 1-2, 10-25, 27-28, 31-32; docs/model.md step 8 for lane-change starts) is
+a sequence of compiled phases, each a loop over the runs of the batch, in the order of
+`simulate.step`:
 
-Used for CEGT, EGT and IDM/MOBIL when the kernels are on, the motion is the engine's own (not
-SUMO's) and the causal window never wraps within the run; everything else takes `simulate.step`.
+  _move                      1. positions (eq. 1), the pass-through net, lane changes advanced,
+                                lateral motion (eq. 27-28)
+  _neighbours                2. one sort per run, leaders and followers (road.neighbours)
+  _decide                    3. cooperation draws (eq. 13-15) and the built-in drivers' decisions
+                                (Algorithm 1 for CEGT and EGT; IDM and MOBIL)
+  (outside drivers)             decided in Python on the whole batch, between two compiled calls
+  _speeds_and_collisions     4. speeds (eq. 2), collisions (eq. 31-32) and their handling
+  _reward_and_causal         5. the step reward (eq. 10-15) and the causal module (eq. 3-9)
+  _lane_change_starts        6. the driver's own starts (MOBIL) or the gap-acceptance rule
+  _record                    7. the new state and the recorded fields of the step
+
+Every phase performs the IEEE operations of its numpy twin in the same order (sums over vehicles
+follow numpy's pairwise summation), so a run's results are bit for bit those of `simulate.step`
+(tests/test_fused.py, tests/test_fused_mixed.py). The constants come by name (`Params`), the
+state and the working arrays as named tuples (`World`, `Work`, all (runs, vehicles)), and the
+recorded fields are indexed by constants derived from FLOAT_FIELDS and INT_FIELDS.
+
+Which driver decides a vehicle is its code in a (runs, vehicles) array (`Drive`): one policy for
+all, or a `policies.mixed.Mixed` of several. Without outside drivers a block of up to BLOCK steps
+is one compiled call (`_steps`); with some, every step is two compiled calls (`_until_decision`,
+`_after_decision`) around one `decide` call per outside driver on the whole batch, whose
+observation is a set of read-only views of the working arrays (valid during the call).
+
+What depends on the draws alone is made for a block of steps beforehand: the normal draws
+(kernels.normal_grid) and the imitation thresholds on A_causal (causal.imitation_threshold, the
+form of eq. 17 both paths decide with); the recorded P_imitation (numpy's tanh) is made
+afterwards. Used when the kernels are on, the motion is the engine's own (not SUMO's), the causal
+window never wraps within the run and no reading switch is set (`supports`); everything else, and
+Nash and Stackelberg until their compiled deciders are wired (codes NASH, STACKELBERG), takes
+`simulate.step`.
 """
 
 from __future__ import annotations
+
+from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -23,44 +50,225 @@ from . import causal, kernels, lanechange
 from .config import Config, readings_set
 from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of, numba
-from .policies.base import DecisionKind, trial_offsets
+from .policies.base import DecisionKind, Observation, complete, trial_offsets
 from .policies.cegt import CEGT
 from .policies.egt import EGT
 from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
-from .random import Purpose
+from .policies.mixed import Mixed
+from .policies.nash import Nash
+from .policies.stackelberg import Stackelberg
+from .random import Draws, Purpose
+from .state import run_style
 from .storage import POOL
 
-ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
+
+# ---------------------------------------------------------------- recorded fields, by name
+
+# The fields of a step as the recorder holds them (simulate.Recorder): floats, then integers
+# (kind and flags too); "events" (new collision events per vehicle) feeds the totals and is not a
+# trajectory field. simulate re-exports both tuples.
+FLOAT_FIELDS = ("x", "y", "v", "a", "vy", "ay", "gap", "ttc", "ttc_signed", "reward",
+                "reward_safety", "reward_efficiency", "reward_cooperation", "reward_collision",
+                "a_causal", "cum_reward", "causal_influence", "p_imitation")
+INT_FIELDS = ("lane", "target_lane", "kind", "in_collision", "changing_lane", "lane_changes",
+              "events")
+ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
+
+_F = {name: k for k, name in enumerate(FLOAT_FIELDS)}
+_I = {name: k for k, name in enumerate(INT_FIELDS)}
+_R = {name: k for k, name in enumerate(ROW_FIELDS)}
+F_X, F_Y, F_V, F_A = _F["x"], _F["y"], _F["v"], _F["a"]
+F_VY, F_AY, F_GAP, F_TTC, F_TTC_SIGNED = _F["vy"], _F["ay"], _F["gap"], _F["ttc"], _F["ttc_signed"]
+F_REWARD, F_SAFETY, F_EFFICIENCY = _F["reward"], _F["reward_safety"], _F["reward_efficiency"]
+F_COOPERATION, F_COLLISION = _F["reward_cooperation"], _F["reward_collision"]
+F_A_CAUSAL, F_CUM_REWARD = _F["a_causal"], _F["cum_reward"]
+F_INFLUENCE, F_P_IMITATION = _F["causal_influence"], _F["p_imitation"]
+I_LANE, I_TARGET, I_KIND = _I["lane"], _I["target_lane"], _I["kind"]
+I_IN_COLLISION, I_CHANGING, I_LANE_CHANGES = _I["in_collision"], _I["changing_lane"], \
+    _I["lane_changes"]
+I_EVENTS = _I["events"]
+R_C_BAR, R_E_CAUSAL = _R["c_bar"], _R["e_causal"]
+R_PAIRS, R_EVENTS = _R["colliding_pairs"], _R["collision_events"]
+
 IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
 IDM = int(DecisionKind.IDM)
+
+
+# ---------------------------------------------------------------- who drives a vehicle
+
+
+class Drive(IntEnum):
+    """Who decides a vehicle's target speed in the compiled step (`Loop.codes`)."""
+
+    CEGT = 0
+    EGT = 1
+    IDM = 2  # IDM speeds and MOBIL's lane-change starts
+    OUTSIDE = 3  # any other driver: decided in Python between the two halves of a step
+    NASH = 4  # reserved for the compiled deciders of policies/nash.py (not wired: numpy step)
+    STACKELBERG = 5  # reserved for policies/stackelberg.py (not wired: numpy step)
+
+
+_CEGT, _EGT, _IDM, _OUTSIDE = int(Drive.CEGT), int(Drive.EGT), int(Drive.IDM), int(Drive.OUTSIDE)
+_BUILT_IN = {CEGT: Drive.CEGT, EGT: Drive.EGT, IDMMobil: Drive.IDM}
+_NOT_YET = (Nash, Stackelberg)  # built-ins the compiled step cannot run yet
+
+
+def drive_of(policy) -> Drive | None:
+    """The code of a driver of whole vehicles (not a Mixed); None where the step cannot run it."""
+    built_in = _BUILT_IN.get(type(policy))
+    if built_in is not None:
+        return built_in
+    return None if isinstance(policy, (*_NOT_YET, Mixed)) else Drive.OUTSIDE
+
+
+def _drivers(policy) -> tuple:
+    return policy.policies if isinstance(policy, Mixed) else (policy,)
 
 
 def supports(config: Config, policy, advance) -> bool:
     """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
     window = config.causal.window
-    return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT, IDMMobil)
+    return (kernels.enabled() and advance is None
+            and all(drive_of(p) is not None for p in _drivers(policy))
             and (window == 0 or window > config.n_steps) and not readings_set(config))
 
 
+# ---------------------------------------------------------------- constants, state, working arrays
 
-def _params(config: Config, n: int) -> np.ndarray:
-    """The constants of the step, in the order _step_py unpacks them."""
+
+class Params(NamedTuple):
+    """The constants of the step, by name (the config fields they come from: `params`)."""
+
+    dt: float  # s
+    a_min: float  # m/s^2
+    a_max: float
+    v_min: float  # m/s
+    v_max: float
+    min_spacing: float  # m, the pass-through net
+    duration: float  # s, of a lane change
+    lane_width: float  # m
+    length: float  # m, of a vehicle
+    coop_scale: float  # (N - 1) gamma (eq. 13)
+    neg_lam: float  # -lambda
+    sigma: float  # m/s, imitation noise (eq. 21)
+    vicinity: float  # m
+    horizon: float  # s, the safety term's look-ahead
+    safety_base: float
+    efficiency_base: float
+    penalty: float  # P_collision
+    d_safe: float  # m
+    lateral_threshold: float  # m
+    slowdown: float  # share of speed kept in a collision
+    w_c: float  # causal weight
+    cm: float  # causal noise scale (eq. 16)
+    p_imitation: float  # EGT's fixed P_imitation
+    lc_probability: float  # R_lane
+    lc_time_gap: float  # s
+    period: float  # m, ring circumference (inf on an open road)
+    done_at: float  # s, a lane change is done when its elapsed time reaches this
+    periodic: int  # 1 on a ring road
+
+
+def params(config: Config) -> Params:
     dyn, r, c, ev = config.dynamics, config.rewards, config.causal, config.evolution
     lc, col = config.lane_change, config.collision
-    period = float(config.road.length) if config.road.periodic else np.inf
-    return np.array([
-        dyn.dt, dyn.a_min, dyn.a_max, dyn.v_min, dyn.v_max, col.min_spacing, lc.duration,
-        config.road.lane_width, config.vehicles.length, (n - 1) * r.gamma, -r.lam, ev.sigma,
-        ev.vicinity, r.safety_horizon, r.safety_base, r.efficiency_base, r.collision_penalty,
-        col.d_safe, col.lateral_threshold, col.slowdown, c.w_c, c.cm, lc.probability,
-        lc.time_gap, period, lc.duration - 1e-9], dtype=np.float64)
+    n = config.vehicles.n_vehicles
+    f = float
+    return Params(
+        dt=f(dyn.dt), a_min=f(dyn.a_min), a_max=f(dyn.a_max), v_min=f(dyn.v_min),
+        v_max=f(dyn.v_max), min_spacing=f(col.min_spacing), duration=f(lc.duration),
+        lane_width=f(config.road.lane_width), length=f(config.vehicles.length),
+        coop_scale=f((n - 1) * r.gamma), neg_lam=f(-r.lam), sigma=f(ev.sigma),
+        vicinity=f(ev.vicinity), horizon=f(r.safety_horizon), safety_base=f(r.safety_base),
+        efficiency_base=f(r.efficiency_base), penalty=f(r.collision_penalty),
+        d_safe=f(col.d_safe), lateral_threshold=f(col.lateral_threshold),
+        slowdown=f(col.slowdown), w_c=f(c.w_c), cm=f(c.cm), p_imitation=f(ev.p_imitation),
+        lc_probability=f(lc.probability), lc_time_gap=f(lc.time_gap),
+        period=f(config.road.length) if config.road.periodic else np.inf,
+        done_at=f(lc.duration - 1e-9), periodic=int(config.road.periodic))
 
 
-# The per-run helpers of the step, compiled without numba's runtime (kernels._jit says why).
-_insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernels._link
-_vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
+class World(NamedTuple):
+    """The state of the batch, (runs, vehicles) unless marked, advanced in place."""
+
+    x: np.ndarray
+    v: np.ndarray
+    lane: np.ndarray
+    target: np.ndarray
+    desired: np.ndarray
+    elapsed: np.ndarray  # s into the current lane change, NaN when not changing
+    lane_changes: np.ndarray
+    reward: np.ndarray
+    cum_reward: np.ndarray
+    leader: np.ndarray
+    moments: np.ndarray  # (7, runs, vehicles): the running (position, reward) co-moments
+    c_bar: np.ndarray  # (runs,)
+    c_low: np.ndarray  # (runs,)
+    c_high: np.ndarray  # (runs,)
+    total_sum: np.ndarray  # (runs,)
+
+
+class Work(NamedTuple):
+    """What one phase hands the next within a step, (runs, vehicles) unless marked."""
+
+    x_new: np.ndarray  # m, x(t+1)
+    s: np.ndarray  # m, road position (x wrapped on a ring)
+    ln: np.ndarray  # lane after the lane-change advance
+    ldr: np.ndarray  # leader, -1 for none
+    flw: np.ndarray  # follower
+    gap: np.ndarray  # m
+    gap_b: np.ndarray  # m, to the follower
+    v_ldr: np.ndarray  # m/s, leader's speed (0 for none): for outside drivers only
+    by_s: np.ndarray  # vehicles in road order
+    e_veh: np.ndarray  # (runs, 2 vehicles): the (vehicle, lane) entries ...
+    e_lane: np.ndarray
+    e_x: np.ndarray
+    order: np.ndarray  # ... and their (lane, x) order
+    count: np.ndarray  # (runs,) entries
+    coop: np.ndarray  # R_cooperation draw (eq. 13)
+    a_c: np.ndarray  # A_causal
+    imitates: np.ndarray
+    best_j: np.ndarray  # the imitated vehicle
+    target_speed: np.ndarray  # m/s, the decision
+    kind: np.ndarray  # DecisionKind
+    p_imit: np.ndarray  # P_imitation as recorded
+    own_lc: np.ndarray  # the driver decides its lane-change starts (lc_request) ...
+    lc_request: np.ndarray  # ... and asks for one now (else the gap-acceptance rule)
+    a_idm: np.ndarray  # m/s^2, every vehicle's IDM acceleration (runs with an IDM vehicle)
+    v_new: np.ndarray  # m/s, v(t+1)
+    in_pairs: np.ndarray  # colliding pairs a vehicle is in
+    rw: np.ndarray  # the step reward
+    infl: np.ndarray  # C_i
+    n_pairs: np.ndarray  # (runs,)
+    fresh: np.ndarray  # (runs,) new contact events
+    cap: np.ndarray  # (vehicles,) scratch of one run
+    lap: np.ndarray  # (vehicles,)
+    slowed: np.ndarray  # (vehicles,)
+    starts: np.ndarray  # (lanes + 1,)
+    score: np.ndarray  # (trials,)
+    stack: np.ndarray  # numpy's pairwise summation (kernels.pairwise_scratch)
+    values: np.ndarray
+
+
+def work(b: int, n: int, n_lanes: int, n_trials: int) -> Work:
+    """The working arrays of a batch of b runs of n vehicles (made once per batch)."""
+    f, i = (lambda *s: np.empty(s)), (lambda *s: np.empty(s, dtype=np.int64))
+    flag = lambda *s: np.zeros(s, dtype=np.bool_)  # noqa: E731
+    stack, values = kernels.pairwise_scratch()
+    return Work(
+        x_new=f(b, n), s=f(b, n), ln=i(b, n), ldr=i(b, n), flw=i(b, n), gap=f(b, n),
+        gap_b=f(b, n), v_ldr=f(b, n), by_s=i(b, n), e_veh=i(b, 2 * n), e_lane=i(b, 2 * n),
+        e_x=f(b, 2 * n), order=i(b, 2 * n), count=i(b), coop=f(b, n), a_c=np.zeros((b, n)),
+        imitates=flag(b, n), best_j=i(b, n), target_speed=f(b, n), kind=i(b, n),
+        p_imit=f(b, n), own_lc=flag(b, n), lc_request=flag(b, n), a_idm=f(b, n), v_new=f(b, n),
+        in_pairs=i(b, n), rw=f(b, n), infl=f(b, n), n_pairs=i(b), fresh=i(b), cap=f(n),
+        lap=np.zeros(n), slowed=f(n), starts=i(n_lanes + 1), score=f(n_trials), stack=stack,
+        values=values)
+
+
+# ---------------------------------------------------------------- one-value helpers
 
 
 def _wrap_py(x, period):
@@ -113,90 +321,31 @@ def _segment_py(e_lane, order, count, lane):
 
 _segment = _jit(_segment_py, _nrt=False)
 
-
-def _scratch_py(n, n_lanes, n_trials):
-    """The working arrays of _step for runs of n vehicles (made once per block of steps)."""
-    x_new = np.empty(n)
-    s = np.empty(n)
-    cap = np.empty(n)
-    lap = np.zeros(n)
-    ln = np.empty(n, dtype=np.int64)
-    ldr = np.empty(n, dtype=np.int64)
-    flw = np.empty(n, dtype=np.int64)
-    gap = np.empty(n)
-    gap_b = np.empty(n)
-    e_veh = np.empty(2 * n, dtype=np.int64)
-    e_lane = np.empty(2 * n, dtype=np.int64)
-    e_x = np.empty(2 * n)
-    order = np.empty(2 * n, dtype=np.int64)
-    by_s = np.empty(n, dtype=np.int64)
-    starts = np.empty(n_lanes + 1, dtype=np.int64)
-    a_c = np.empty(n)
-    imitates = np.empty(n, dtype=np.bool_)
-    best_j = np.empty(n, dtype=np.int64)
-    coop = np.empty(n)
-    v_new = np.empty(n)
-    slowed = np.empty(n)
-    in_pairs = np.zeros(n, dtype=np.int64)
-    rw = np.empty(n)
-    infl = np.empty(n)
-    score = np.empty(n_trials)
-    stack, values = kernels.pairwise_scratch()
-    vb = np.empty(n)  # this run's rows, copied (a view per run would be reference-counted)
-    tgt = np.empty(n, dtype=np.int64)
-    rew = np.empty(n)
-    a_idm = np.empty(n)  # IDM: every vehicle's acceleration now
-    moves = np.zeros(n, dtype=np.bool_)  # IDM: MOBIL's lane-change starts
-    return (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts,
-            a_c, imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, stack, values,
-            vb, tgt, rew, a_idm, moves)
+# The per-run helpers of the step, compiled without numba's runtime (jit.jit says why).
+_insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernels._link
+_vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
 
 
-_scratch = _jit(_scratch_py)
+# ---------------------------------------------------------------- the phases, in order
+# Phases without numba's runtime take row views (x[b]) for free; the one that gathers contact
+# keys in a typed list needs it, and indexes rows instead.
 
 
-def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, heads, runs, step, x,
-             v, lane, target,
-             desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
-             total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c, acc_c,
-             out_f, out_i, out_r, scratch):
-    """One step of every run, in place on the state arrays; returns this step's contact keys.
-
-    Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
-    recorded fields (simulate.FLOAT_FIELDS, INT_FIELDS; P_imitation of CEGT is left to the caller)
-    and per-run rows (ROW_FIELDS); `scratch` is _scratch's working space. CEGT (`is_cegt`):
-    A_causal = cm * N + C_bar(t - 1) (eq. 16), N from `causal_noise`, and imitation where
-    A_causal > threshold (causal.imitation_threshold); EGT: A_causal = 0 and imitation where
-    R < p_fixed. Imitators add `imitation_noise` (eq. 21). IDM (`is_idm`, constants `idm_c`,
-    `mobil_c`; p_fixed NaN, the recorded P_imitation): target v + a dt (policies.idm._acceleration)
-    and MOBIL's lane-change starts (policies.idm._mobil_terms) in place of the gap-acceptance rule.
-    """
-    (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
-     sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
-     slowdown, w_c, cm, lc_probability, lc_time_gap, period, done_at) = (
-        P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], P[9], P[10], P[11], P[12], P[13],
-        P[14], P[15], P[16], P[17], P[18], P[19], P[20], P[21], P[22], P[23], P[24], P[25])
-    b_runs, n = x.shape
-    nf = float(n)
-    count_after = step + 1
-    (x_new, s, cap, lap, ln, ldr, flw, gap, gap_b, e_veh, e_lane, e_x, order, by_s, starts, a_c,
-     imitates, best_j, coop, v_new, slowed, in_pairs, rw, infl, score, stack, values, vb, tgt,
-     rew, a_idm, moves) = scratch
-    # This step's contact keys: appended to a list (rare), as an array grown in the loop would be
-    # reference-counted on every run.
-    found = numba.typed.List.empty_list(numba.types.int64)
+def _move_py(P, w, k, path, f):
+    """1. Kinematics (eq. 1) with the pass-through net (dynamics.prevent_pass_through), lane
+    changes advanced (simulate.advance_lane_changes) and the lateral motion (eq. 28,
+    simulate.lateral) into f[F_Y], f[F_VY], f[F_AY]."""
+    pos_c, vel_c, acc_c = path
+    b_runs, n = w.x.shape
+    x, v, leader, target, lane, elapsed = w.x, w.v, w.leader, w.target, w.lane, w.elapsed
+    x_new, cap, lap, period = k.x_new, k.cap, k.lap, P.period
     for b in range(b_runs):
-        s_coop = _run_stream(heads[0], runs[b], step + 1)
-        s_strategy = _run_stream(heads[1], runs[b], step + 1)
-        s_lane = _run_stream(heads[2], runs[b], step + 1)
-        # 1. Kinematics (eq. 1), the pass-through net, lane changes and lateral motion (eq. 28).
         has_leader = False
         for i in range(n):
-            vb[i], tgt[i], rew[i] = v[b, i], target[b, i], reward[b, i]
-            x_new[i] = x[b, i] + vb[i] * dt
+            x_new[b, i] = x[b, i] + v[b, i] * P.dt
             has_leader = has_leader or leader[b, i] >= 0
         if has_leader:
-            if periodic:
+            if P.periodic:
                 for i in range(n):
                     j = leader[b, i]
                     if j >= 0:
@@ -206,152 +355,245 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
                         lap[i] = 0.0
             for _ in range(n):
                 for i in range(n):
-                    cap[i] = x_new[max(leader[b, i], 0)] - min_spacing
-                    if periodic:
+                    cap[i] = x_new[b, max(leader[b, i], 0)] - P.min_spacing
+                    if P.periodic:
                         cap[i] = cap[i] - lap[i]
                 over = False
                 for i in range(n):
-                    if leader[b, i] >= 0 and x_new[i] > cap[i]:
-                        x_new[i] = cap[i]
+                    if leader[b, i] >= 0 and x_new[b, i] > cap[i]:
+                        x_new[b, i] = cap[i]
                         over = True
                 if not over:
                     break
         for i in range(n):
             changing = target[b, i] != lane[b, i]
-            el = elapsed[b, i] + dt
-            done = changing and el >= done_at
-            ln[i] = target[b, i] if done else lane[b, i]
+            el = elapsed[b, i] + P.dt
+            done = changing and el >= P.done_at
+            ln = target[b, i] if done else lane[b, i]
+            k.ln[b, i] = ln
             elapsed[b, i] = np.nan if (done or not changing) else el
-            s[i] = _wrap(x_new[i], period) if periodic else x_new[i]
-        # 2. Neighbours (one sort) and the decision (Algorithm 1).
-        if n <= kernels.SMALL_SORT:  # one stable sort by road position serves the whole step
+            k.s[b, i] = _wrap(x_new[b, i], period) if P.periodic else x_new[b, i]
+            active = not np.isnan(elapsed[b, i])
+            offset = elapsed[b, i] if active else 0.0
+            tau = offset if offset > 0.0 else 0.0
+            tau = tau if tau < P.duration else P.duration
+            move = (target[b, i] - ln) * P.lane_width
+            f[F_Y, b, i] = ln * P.lane_width + (_horner(pos_c, tau) * move if active else 0.0)
+            f[F_VY, b, i] = _horner(vel_c, tau) * move if active else 0.0
+            f[F_AY, b, i] = _horner(acc_c, tau) * move if active else 0.0
+
+
+_move = _jit(_move_py, _nrt=False)
+
+
+def _neighbours_py(P, w, k):
+    """2. Neighbours by one stable sort of road positions per run (road.neighbours)."""
+    b_runs, n = w.x.shape
+    for b in range(b_runs):
+        s, by_s = k.s[b], k.by_s[b]
+        if n <= kernels.SMALL_SORT:
             _insertion(s, by_s)
-        else:  # (a call that allocates, so reference-counted: only for large fleets)
+        else:
             kernels._order_by_x(s, by_s)
-        count = _entries(by_s, s, ln, tgt, starts, e_veh, e_lane, e_x, order)
-        _link(order, count, e_veh, e_lane, e_x, ln, length, periodic, period, ldr, flw, gap,
-              gap_b)
-        any_imitating = False
+        k.count[b] = _entries(by_s, s, k.ln[b], w.target[b], k.starts, k.e_veh[b], k.e_lane[b],
+                              k.e_x[b], k.order[b])
+        _link(k.order[b], k.count[b], k.e_veh[b], k.e_lane[b], k.e_x[b], k.ln[b], P.length,
+              P.periodic, P.period, k.ldr[b], k.flw[b], k.gap[b], k.gap_b[b])
+
+
+_neighbours = _jit(_neighbours_py, _nrt=False)
+
+
+def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imitation_noise,
+               offsets, idm_c, mobil_c):
+    """3. Every vehicle's cooperation draw (eq. 13-15) and the decisions of the built-in drivers.
+
+    CEGT (Algorithm 1): A_causal = cm N + C_bar(t - 1) (eq. 16), N from `causal_noise`, imitation
+    where A_causal > threshold (causal.imitation_threshold); EGT: A_causal = 0 and imitation where
+    R < P_imitation. Imitators take the best-rewarded vehicle in the vicinity plus
+    `imitation_noise` (eq. 21), the others the best trial speed (eq. 23-25). IDM (constants
+    idm_c, mobil_c): v + a dt (policies.idm._acceleration) and MOBIL's lane-change requests
+    (policies.idm._mobil_terms). Vehicles of outside drivers are left to them.
+    """
+    b_runs, n = w.x.shape
+    nf = float(n)
+    for b in range(b_runs):
+        s_coop = _run_stream(heads[0], runs[b], step + 1)
+        s_strategy = _run_stream(heads[1], runs[b], step + 1)
+        any_imitating, any_idm = False, False
+        c_low, c_span = w.c_low[b], w.c_high[b] - w.c_low[b]
         for i in range(n):
             u = _uniform_of(s_coop, i, 0)
-            coop[i] = coop_scale * (neg_lam * (c_low[b] + (c_high[b] - c_low[b]) * u))
-            if is_cegt:
-                a_c[i] = cm * causal_noise[b, i] + c_bar[b]
-                imitates[i] = a_c[i] > threshold[b, i]
-            elif is_idm:
-                a_c[i] = 0.0
-                imitates[i] = False
-            else:
-                a_c[i] = 0.0
-                imitates[i] = _uniform_of(s_strategy, i, 0) < p_fixed
-            any_imitating = any_imitating or imitates[i]
+            k.coop[b, i] = P.coop_scale * (P.neg_lam * (c_low + c_span * u))
+            code = codes[b, i]
+            imitates = False
+            if code == _CEGT:
+                a_c = P.cm * causal_noise[b, i] + w.c_bar[b]
+                k.a_c[b, i] = a_c
+                imitates = a_c > threshold[b, i]
+            elif code == _EGT:
+                k.a_c[b, i] = 0.0
+                imitates = _uniform_of(s_strategy, i, 0) < P.p_imitation
+            elif code == _IDM:
+                k.a_c[b, i] = 0.0
+                any_idm = True
+            k.imitates[b, i] = imitates
+            any_imitating = any_imitating or imitates
+        v, ldr, gap = w.v[b], k.ldr[b], k.gap[b]
         if any_imitating:
-            _vicinity(s, by_s, rew, vicinity, period, imitates, best_j)
-        v_sum = _pairwise_sum(vb, 0, n, stack, values)
-        if is_idm:
+            _vicinity(k.s[b], k.by_s[b], w.reward[b], P.vicinity, P.period, k.imitates[b],
+                      k.best_j[b])
+        v_sum = _pairwise_sum(v, 0, n, k.stack, k.values)
+        if any_idm:
             for i in range(n):
-                vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
-                a_idm[i] = _idm_acceleration(vb[i], gap[i], vl, idm_c)
-            for i in range(n):
-                moves[i] = False
-                if desired[b, i] != ln[i] and tgt[i] == ln[i]:
-                    moves[i] = _mobil_terms(i, s, vb, ln, tgt, desired[b], ldr, flw, gap, a_idm,
-                                            period, length, idm_c, mobil_c)[8]
+                vl = v[ldr[i]] if ldr[i] >= 0 else 0.0
+                k.a_idm[b, i] = _idm_acceleration(v[i], gap[i], vl, idm_c)
         for i in range(n):
-            if is_idm:
-                tv = vb[i] + a_idm[i] * dt
-                out_i[2, b, i] = IDM
-            elif imitates[i]:
-                tv = vb[best_j[i]] + sigma * imitation_noise[b, i]
-                out_i[2, b, i] = IMITATION
+            code = codes[b, i]
+            if code == _OUTSIDE:
+                continue
+            if code == _IDM:
+                k.target_speed[b, i] = v[i] + k.a_idm[b, i] * P.dt
+                k.kind[b, i] = IDM
+                k.p_imit[b, i] = np.nan
+                request = False
+                if w.desired[b, i] != k.ln[b, i] and w.target[b, i] == k.ln[b, i]:
+                    request = _mobil_terms(i, k.s[b], v, k.ln[b], w.target[b], w.desired[b], ldr,
+                                           k.flw[b], gap, k.a_idm[b], P.period, P.length, idm_c,
+                                           mobil_c)[8]
+                k.own_lc[b, i], k.lc_request[b, i] = True, request
+                continue
+            if k.imitates[b, i]:
+                k.target_speed[b, i] = v[k.best_j[b, i]] + P.sigma * imitation_noise[b, i]
+                k.kind[b, i] = IMITATION
             else:
-                vl = vb[ldr[i]] if ldr[i] >= 0 else 0.0
-                tv = _best_trial(vb[i], gap[i], vl, v_sum - vb[i], coop[i] + a_c[i],
-                                 offsets, nf, horizon, safety_base, efficiency_base, penalty,
-                                 d_safe, length, v_min, v_max, score)
-                out_i[2, b, i] = MUTATION
-            # 3. Speeds (eq. 2).
-            acc = _clip((tv - vb[i]) / dt, a_min, a_max)
-            v_new[i] = _clip(vb[i] + acc * dt, v_min, v_max)
-        # 4. Collisions (eq. 31-32) by one sort of x, and their handling (Algorithm 2).
+                vl = v[ldr[i]] if ldr[i] >= 0 else 0.0
+                k.target_speed[b, i] = _best_trial(
+                    v[i], gap[i], vl, v_sum - v[i], k.coop[b, i] + k.a_c[b, i], offsets, nf,
+                    P.horizon, P.safety_base, P.efficiency_base, P.penalty, P.d_safe, P.length,
+                    P.v_min, P.v_max, k.score)
+                k.kind[b, i] = MUTATION
+            k.p_imit[b, i] = P.p_imitation  # CEGT's is made afterwards, from A_causal (eq. 17)
+            k.own_lc[b, i] = False
+
+
+_decide = _jit(_decide_py, _nrt=False)
+
+
+def _observe_py(w, k):
+    """The leader's speed of every vehicle (0 for none), for the observation of outside drivers."""
+    b_runs, n = w.x.shape
+    for b in range(b_runs):
         for i in range(n):
-            offset = (elapsed[b, i] if not np.isnan(elapsed[b, i]) else 0.0)
-            tau = offset if offset > 0.0 else 0.0
-            tau = tau if tau < duration else duration
-            active = not np.isnan(elapsed[b, i])
-            move = (target[b, i] - ln[i]) * width
-            out_f[1, b, i] = ln[i] * width + (_horner(pos_c, tau) * move if active else 0.0)
-            out_f[4, b, i] = _horner(vel_c, tau) * move if active else 0.0
-            out_f[5, b, i] = _horner(acc_c, tau) * move if active else 0.0
+            j = k.ldr[b, i]
+            k.v_ldr[b, i] = w.v[b, j] if j >= 0 else 0.0
+
+
+_observe = _jit(_observe_py, _nrt=False)
+
+
+def _speeds_and_collisions_py(P, w, k, f, fi, keys):
+    """4. Speeds toward the targets within the bounds (eq. 2); collisions (eq. 31-32) by the road
+    order of the neighbours phase, and their handling (Algorithm 2: both slow down, the follower
+    to the slower). Returns this step's contact keys, sorted (dynamics.new_events)."""
+    b_runs, n = w.x.shape
+    period, slowed, v_new = P.period, k.slowed, k.v_new
+    # Appended to a list (rare), as an array grown in the loop would be reference-counted.
+    found = numba.typed.List.empty_list(numba.types.int64)
+    for b in range(b_runs):
         for i in range(n):
-            slowed[i] = v_new[i]
-            in_pairs[i] = 0
-            out_i[6, b, i] = 0
+            vi = w.v[b, i]
+            acc = _clip((k.target_speed[b, i] - vi) / P.dt, P.a_min, P.a_max)
+            v_new[b, i] = _clip(vi + acc * P.dt, P.v_min, P.v_max)
+            slowed[i] = v_new[b, i]
+            k.in_pairs[b, i] = 0
+            fi[I_EVENTS, b, i] = 0
         n_pairs, fresh = 0, 0
-        for k in range(1, n):  # pass k: each vehicle and the k-th next in x order
+        for step_k in range(1, n):  # pass k: each vehicle and the k-th next in x order
             close_any = False
-            for p in range(n if periodic else n - k):
-                q = p + k - n if p + k >= n else p + k
-                f, lead = by_s[p], by_s[q]
-                dx = (s[lead] - s[f] + (period if p + k >= n else 0.0) if periodic
-                      else s[lead] - s[f])
-                if dx < d_safe:
+            for p in range(n if P.periodic else n - step_k):
+                q = p + step_k - n if p + step_k >= n else p + step_k
+                fo, lead = k.by_s[b, p], k.by_s[b, q]
+                dx = (k.s[b, lead] - k.s[b, fo] + (period if p + step_k >= n else 0.0)
+                      if P.periodic else k.s[b, lead] - k.s[b, fo])
+                if dx < P.d_safe:
                     close_any = True
-                    if abs(out_f[1, b, lead] - out_f[1, b, f]) < lateral_threshold:
+                    if abs(f[F_Y, b, lead] - f[F_Y, b, fo]) < P.lateral_threshold:
                         # A colliding pair (eq. 32): both slow down, the follower to the slower.
-                        vf, vl = v_new[f], v_new[lead]
-                        slow_f = (vf if vf < vl else vl) * slowdown
-                        slowed[f] = slowed[f] if slowed[f] < slow_f else slow_f
-                        slow_l = vl * slowdown
+                        vf, vl = v_new[b, fo], v_new[b, lead]
+                        slow_f = (vf if vf < vl else vl) * P.slowdown
+                        slowed[fo] = slowed[fo] if slowed[fo] < slow_f else slow_f
+                        slow_l = vl * P.slowdown
                         slowed[lead] = slowed[lead] if slowed[lead] < slow_l else slow_l
-                        in_pairs[f] += 1
-                        in_pairs[lead] += 1
-                        key = (b * n + min(f, lead)) * n + max(f, lead)
+                        k.in_pairs[b, fo] += 1
+                        k.in_pairs[b, lead] += 1
+                        key = (b * n + min(fo, lead)) * n + max(fo, lead)
                         at = np.searchsorted(keys, key)
                         if not (at < keys.size and keys[at] == key):  # a new contact event
                             fresh += 1
-                            out_i[6, b, f] += 1
-                            out_i[6, b, lead] += 1
+                            fi[I_EVENTS, b, fo] += 1
+                            fi[I_EVENTS, b, lead] += 1
                         found.append(key)
                         n_pairs += 1
             if not close_any:
                 break
         for i in range(n):
-            v_new[i] = slowed[i] if slowed[i] > v_min else v_min
-        # 5. The realised step reward (eq. 10-15) and the causal module (eq. 3-9).
-        v_avg = _pairwise_sum(v_new, 0, n, stack, values) / nf
+            v_new[b, i] = slowed[i] if slowed[i] > P.v_min else P.v_min
+        k.n_pairs[b], k.fresh[b] = n_pairs, fresh
+    keys_now = np.empty(len(found), dtype=np.int64)
+    for j in range(keys_now.size):
+        keys_now[j] = found[j]
+    keys_now.sort()
+    return keys_now
+
+
+_speeds_and_collisions = _jit(_speeds_and_collisions_py)
+
+
+def _reward_and_causal_py(P, w, k, f, row, step):
+    """5. The realised step reward (eq. 10-15) at the applied speeds, TTC (eq. 30), and the causal
+    module (eq. 3-9: Welford's co-moments, C_i, C_bar, E_causal); the per-run row (ROW_FIELDS)."""
+    b_runs, n = w.x.shape
+    nf = float(n)
+    count_after = step + 1
+    mom, v_new, gap, ldr = w.moments, k.v_new, k.gap, k.ldr
+    for b in range(b_runs):
+        v_avg = _pairwise_sum(v_new[b], 0, n, k.stack, k.values) / nf
         for i in range(n):
-            vl = v_new[ldr[i]] if ldr[i] >= 0 else 0.0
-            ahead = gap[i] + (vl - v_new[i]) * horizon
-            safety = safety_base / (ahead if ahead > 1.0 else 1.0) if np.isfinite(ahead) else 0.0
-            efficiency = efficiency_base * (v_new[i] / v_avg if v_avg > 0 else 1.0)
-            collision = penalty * in_pairs[i]
+            vn = v_new[b, i]
+            vl = v_new[b, ldr[b, i]] if ldr[b, i] >= 0 else 0.0
+            ahead = gap[b, i] + (vl - vn) * P.horizon
+            safety = (P.safety_base / (ahead if ahead > 1.0 else 1.0) if np.isfinite(ahead)
+                      else 0.0)
+            efficiency = P.efficiency_base * (vn / v_avg if v_avg > 0 else 1.0)
+            collision = P.penalty * k.in_pairs[b, i]
             r = 0.0 + safety
             r = r + efficiency
-            r = r + coop[i]
-            r = r + a_c[i]
+            r = r + k.coop[b, i]
+            r = r + k.a_c[b, i]
             r = r + collision
-            rw[i] = r
-            out_f[10, b, i], out_f[11, b, i] = safety, efficiency
-            out_f[12, b, i], out_f[13, b, i] = coop[i], collision
+            k.rw[b, i] = r
+            f[F_SAFETY, b, i], f[F_EFFICIENCY, b, i] = safety, efficiency
+            f[F_COOPERATION, b, i], f[F_COLLISION, b, i] = k.coop[b, i], collision
             # TTC (eq. 30) of the recorded step, at the speeds applied.
-            g = gap[i] if np.isfinite(gap[i]) else np.nan
-            closing = v_new[i] - vl
+            g = gap[b, i] if np.isfinite(gap[b, i]) else np.nan
+            closing = vn - vl
             value = g / closing if closing > 0 else np.inf
             if np.isfinite(g) and g <= 0:
                 value = 0.0
-            out_f[7, b, i] = np.inf if np.isnan(g) else value
-            g = gap[i]
+            f[F_TTC, b, i] = np.inf if np.isnan(g) else value
+            g = gap[b, i]
             value = g / closing if closing != 0 else np.inf
             value = np.inf if np.isinf(value) else value  # overflow: as a zero closing speed
             if np.isfinite(g) and g <= 0:
                 value = 0.0
-            out_f[8, b, i] = value if (np.isfinite(g) or g <= 0) else np.nan
-            out_f[6, b, i] = g if np.isfinite(g) else np.nan
+            f[F_TTC_SIGNED, b, i] = value if (np.isfinite(g) or g <= 0) else np.nan
+            f[F_GAP, b, i] = g if np.isfinite(g) else np.nan
             # Welford's update of the (position, reward) co-moments (causal.update).
+            xn = k.x_new[b, i]
             if step == 0:
-                mom[5, b, i], mom[6, b, i] = x_new[i], r
-            pp, rr = x_new[i] - mom[5, b, i], r - mom[6, b, i]
+                mom[5, b, i], mom[6, b, i] = xn, r
+            pp, rr = xn - mom[5, b, i], r - mom[6, b, i]
             dp, dr = pp - mom[0, b, i], rr - mom[1, b, i]
             mom[0, b, i] = mom[0, b, i] + dp / count_after
             mom[1, b, i] = mom[1, b, i] + dr / count_after
@@ -365,104 +607,128 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
                 floor_r = 1e-12 * count_after * (mr * mr if mr * mr > 1e-300 else 1e-300)
                 if mom[2, b, i] > floor_p and mom[3, b, i] > floor_r:
                     corr = _clip(mom[4, b, i] / np.sqrt(mom[2, b, i] * mom[3, b, i]), -1.0, 1.0)
-            infl[i] = w_c * corr
-        c_bar_b = _pairwise_sum(infl, 0, n, stack, values) / nf
-        total = _pairwise_sum(rw, 0, n, stack, values)
-        mean_before = total_sum[b] / max(step, 1) if step > 0 else 0.0
-        numerator = total / nf * (cm + c_bar_b)
+            k.infl[b, i] = P.w_c * corr
+        c_bar_b = _pairwise_sum(k.infl[b], 0, n, k.stack, k.values) / nf
+        total = _pairwise_sum(k.rw[b], 0, n, k.stack, k.values)
+        mean_before = w.total_sum[b] / max(step, 1) if step > 0 else 0.0
+        numerator = total / nf * (P.cm + c_bar_b)
         e_causal = numerator / mean_before if mean_before != 0 else 0.0
-        colliding = float(n_pairs)
+        colliding = float(k.n_pairs[b])
         if step == 0:
-            c_low[b], c_high[b] = colliding, colliding
+            w.c_low[b], w.c_high[b] = colliding, colliding
         else:
-            c_low[b] = c_low[b] if c_low[b] < colliding else colliding
-            c_high[b] = c_high[b] if c_high[b] > colliding else colliding
-        total_sum[b] = total_sum[b] + total
-        c_bar[b] = c_bar_b
-        out_r[0, b], out_r[1, b], out_r[2, b], out_r[3, b] = c_bar_b, e_causal, n_pairs, fresh
-        # 6. Lane-change starts (docs/model.md, step 8): both new gaps >= max(d_safe, time_gap * v); MOBIL's.
+            w.c_low[b] = w.c_low[b] if w.c_low[b] < colliding else colliding
+            w.c_high[b] = w.c_high[b] if w.c_high[b] > colliding else colliding
+        w.total_sum[b] = w.total_sum[b] + total
+        w.c_bar[b] = c_bar_b
+        row[R_C_BAR, b], row[R_E_CAUSAL, b] = c_bar_b, e_causal
+        row[R_PAIRS, b], row[R_EVENTS, b] = k.n_pairs[b], k.fresh[b]
+
+
+_reward_and_causal = _jit(_reward_and_causal_py, _nrt=False)
+
+
+def _lane_change_starts_py(P, w, k, heads, runs, step):
+    """6. Lane-change starts: the driver's own where it decides them (MOBIL; an outside driver's
+    `lane_change`), else the gap-acceptance rule (docs/model.md, step 8): with probability
+    R_lane, if both new gaps are >= max(d_safe, time_gap * v)."""
+    b_runs, n = w.x.shape
+    period, length = P.period, P.length
+    for b in range(b_runs):
+        s_lane = _run_stream(heads[2], runs[b], step + 1)
+        e_lane, e_x, order, count = k.e_lane[b], k.e_x[b], k.order[b], k.count[b]
         for i in range(n):
-            if is_idm:
-                if moves[i]:
-                    target[b, i] = ln[i] + (1 if desired[b, i] > ln[i] else -1)
-                    elapsed[b, i] = 0.0
-                    lane_changes[b, i] += 1
-                continue
-            tg = target[b, i]
-            if desired[b, i] != ln[i] and tg == ln[i] and (
-                    _uniform_of(s_lane, i, 0) < lc_probability):
-                step_dir = 1 if desired[b, i] > ln[i] else -1
-                start, stop = _segment(e_lane, order, count, ln[i] + step_dir)
-                lo, hi = start, stop  # first entry of the lane at or ahead of s[i]
+            ln = k.ln[b, i]
+            wants = w.desired[b, i] != ln and w.target[b, i] == ln
+            if k.own_lc[b, i]:
+                start = wants and k.lc_request[b, i]
+            elif wants and _uniform_of(s_lane, i, 0) < P.lc_probability:
+                step_dir = 1 if w.desired[b, i] > ln else -1
+                start_at, stop = _segment(e_lane, order, count, ln + step_dir)
+                lo, hi = start_at, stop  # first entry of the lane at or ahead of s[i]
+                si = k.s[b, i]
                 while lo < hi:
                     mid = (lo + hi) // 2
-                    if e_x[order[mid]] < s[i]:
+                    if e_x[order[mid]] < si:
                         lo = mid + 1
                     else:
                         hi = mid
                 ahead_at, behind_at = lo, lo - 1
-                if periodic and start < stop:
-                    ahead_at = start if ahead_at == stop else ahead_at
-                    behind_at = stop - 1 if behind_at < start else behind_at
+                if P.periodic and start_at < stop:
+                    ahead_at = start_at if ahead_at == stop else ahead_at
+                    behind_at = stop - 1 if behind_at < start_at else behind_at
                 gap_ahead, gap_behind = np.inf, np.inf
                 if ahead_at < stop:
-                    d = e_x[order[ahead_at]] - s[i]
-                    gap_ahead = (d + period if (periodic and d < 0) else d) - length
-                if behind_at >= start:
-                    d = s[i] - e_x[order[behind_at]]
-                    gap_behind = (d + period if (periodic and d < 0) else d) - length
-                need = lc_time_gap * v_new[i]
-                need = d_safe if d_safe > need else need
-                if gap_ahead >= need and gap_behind >= need:
-                    target[b, i] = ln[i] + step_dir
-                    elapsed[b, i] = 0.0
-                    lane_changes[b, i] += 1
-        # The new state, and what is recorded of it.
+                    d = e_x[order[ahead_at]] - si
+                    gap_ahead = (d + period if (P.periodic and d < 0) else d) - length
+                if behind_at >= start_at:
+                    d = si - e_x[order[behind_at]]
+                    gap_behind = (d + period if (P.periodic and d < 0) else d) - length
+                need = P.lc_time_gap * k.v_new[b, i]
+                need = P.d_safe if P.d_safe > need else need
+                start = gap_ahead >= need and gap_behind >= need
+            else:
+                start = False
+            if start:
+                w.target[b, i] = ln + (1 if w.desired[b, i] > ln else -1)
+                w.elapsed[b, i] = 0.0
+                w.lane_changes[b, i] += 1
+
+
+_lane_change_starts = _jit(_lane_change_starts_py, _nrt=False)
+
+
+def _record_py(P, w, k, f, fi):
+    """7. The new state, and what is recorded of it (FLOAT_FIELDS, INT_FIELDS)."""
+    b_runs, n = w.x.shape
+    for b in range(b_runs):
         for i in range(n):
-            out_f[0, b, i], out_f[2, b, i] = x_new[i], v_new[i]
-            out_f[3, b, i] = (v_new[i] - vb[i]) / dt
-            out_f[9, b, i] = rw[i]
-            out_f[14, b, i] = a_c[i]
-            cum_reward[b, i] = cum_reward[b, i] + rw[i]
-            out_f[15, b, i] = cum_reward[b, i]
-            out_f[16, b, i] = infl[i]
-            out_f[17, b, i] = p_fixed
-            out_i[0, b, i], out_i[1, b, i] = ln[i], target[b, i]
-            out_i[3, b, i] = in_pairs[i] > 0
-            out_i[4, b, i] = target[b, i] != ln[i]
-            out_i[5, b, i] = lane_changes[b, i]
-            x[b, i], v[b, i] = x_new[i], v_new[i]
-            lane[b, i] = ln[i]
-            reward[b, i] = rw[i]
-            leader[b, i] = ldr[i]
-    keys_now = np.empty(len(found), dtype=np.int64)
-    for j in range(keys_now.size):
-        keys_now[j] = found[j]
-    keys_now.sort()
-    return keys_now
+            xn, vn, rw = k.x_new[b, i], k.v_new[b, i], k.rw[b, i]
+            f[F_X, b, i], f[F_V, b, i] = xn, vn
+            f[F_A, b, i] = (vn - w.v[b, i]) / P.dt
+            f[F_REWARD, b, i] = rw
+            f[F_A_CAUSAL, b, i] = k.a_c[b, i]
+            w.cum_reward[b, i] = w.cum_reward[b, i] + rw
+            f[F_CUM_REWARD, b, i] = w.cum_reward[b, i]
+            f[F_INFLUENCE, b, i] = k.infl[b, i]
+            f[F_P_IMITATION, b, i] = k.p_imit[b, i]
+            fi[I_LANE, b, i], fi[I_TARGET, b, i] = k.ln[b, i], w.target[b, i]
+            fi[I_KIND, b, i] = k.kind[b, i]
+            fi[I_IN_COLLISION, b, i] = k.in_pairs[b, i] > 0
+            fi[I_CHANGING, b, i] = w.target[b, i] != k.ln[b, i]
+            fi[I_LANE_CHANGES, b, i] = w.lane_changes[b, i]
+            w.x[b, i], w.v[b, i] = xn, vn
+            w.lane[b, i] = k.ln[b, i]
+            w.reward[b, i] = rw
+            w.leader[b, i] = k.ldr[b, i]
 
 
-_step = _jit(_step_py)
+_record = _jit(_record_py, _nrt=False)
 
 
-def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, heads, runs, first, x,
-              v, lane, target,
-              desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
-              total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c,
-              acc_c, out_f, out_i, out_r, slots, at, ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
-              imitation, evolutionary, events_vehicle):
-    """Steps first + 1 .. first + len(slots): each written to out_f[slots[k]], out_i[slots[k]] and
-    out_r[k], and added to the summaries' totals (metrics.Totals); returns the contact keys.
-    `at` holds the positions of v, ttc, gap (floats) and kind, events (ints) in the fields."""
-    scratch = _scratch(x.shape[1], n_lanes, offsets.size)
-    for k in range(slots.size):
-        f, i = out_f[slots[k]], out_i[slots[k]]
-        keys = _step(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, heads, runs,
-                     first + k, x, v, lane,
-                     target, desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar,
-                     c_low, c_high, total_sum, keys, causal_noise[k], threshold[k],
-                     imitation_noise[k], offsets, pos_c, vel_c, acc_c, f, i, out_r[k], scratch)
-        _accumulate(f[at[0]], f[at[1]], f[at[2]], i[at[3]], i[at[4]], ttc_threshold, v_sum,
+# ---------------------------------------------------------------- a block of steps, a half step
+
+
+def _steps_py(P, w, k, codes, heads, runs, first, keys, causal_noise, threshold,
+              imitation_noise, offsets, path, idm_c, mobil_c, out_f, out_i, out_r, slots, at,
+              ttc_threshold, v_sum, min_ttc, min_gap, below, any_below, imitation, evolutionary,
+              events_vehicle):
+    """Steps first + 1 .. first + len(slots) of a batch without outside drivers: each written to
+    out_f[slots[j]], out_i[slots[j]] and out_r[j], and added to the summaries' totals
+    (metrics.Totals); returns the contact keys. `at` holds the positions of v, ttc, gap (floats)
+    and kind, events (ints) in the fields."""
+    for j in range(slots.size):
+        f, fi = out_f[slots[j]], out_i[slots[j]]
+        step = first + j
+        _move(P, w, k, path, f)
+        _neighbours(P, w, k)
+        _decide(P, w, k, codes, heads, runs, step, causal_noise[j], threshold[j],
+                imitation_noise[j], offsets, idm_c, mobil_c)
+        keys = _speeds_and_collisions(P, w, k, f, fi, keys)
+        _reward_and_causal(P, w, k, f, out_r[j], step)
+        _lane_change_starts(P, w, k, heads, runs, step)
+        _record(P, w, k, f, fi)
+        _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
                     min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
     return keys
 
@@ -470,18 +736,66 @@ def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, he
 _steps = _jit(_steps_py)
 
 
+def _until_decision_py(P, w, k, codes, heads, runs, step, causal_noise, threshold,
+                       imitation_noise, offsets, path, idm_c, mobil_c, f):
+    """The first half of a step with outside drivers: phases 1-3 and their observation."""
+    _move(P, w, k, path, f)
+    _neighbours(P, w, k)
+    _decide(P, w, k, codes, heads, runs, step, causal_noise, threshold, imitation_noise, offsets,
+            idm_c, mobil_c)
+    _observe(w, k)
+
+
+_until_decision = _jit(_until_decision_py, _nrt=False)
+
+
+def _after_decision_py(P, w, k, heads, runs, step, keys, f, fi, row, at, ttc_threshold, v_sum,
+                       min_ttc, min_gap, below, any_below, imitation, evolutionary,
+                       events_vehicle):
+    """The second half: phases 4-7 with the outside decisions in place; the new contact keys."""
+    keys = _speeds_and_collisions(P, w, k, f, fi, keys)
+    _reward_and_causal(P, w, k, f, row, step)
+    _lane_change_starts(P, w, k, heads, runs, step)
+    _record(P, w, k, f, fi)
+    _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
+                min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
+    return keys
+
+
+_after_decision = _jit(_after_decision_py)
+
+
+# ---------------------------------------------------------------- the batch
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    view = a.view()
+    view.flags.writeable = False
+    return view
+
+
+def _put(target: np.ndarray, value, mask: np.ndarray | None) -> None:
+    """target = value, where mask (None: everywhere)."""
+    np.copyto(target, value, where=True if mask is None else mask)
+
+
 class Loop:
-    """The state of a batch as flat arrays, advanced by the compiled step."""
+    """The state of a batch as flat arrays, advanced by the compiled phases.
+
+    `codes` (runs, vehicles) says who drives each vehicle (Drive); `outside` lists the drivers
+    decided in Python, (name, policy, mask or None for every vehicle), in the order of the
+    policy's drivers.
+    """
 
     def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state):
         self.config, self.seed, self.runs = config, seed, runs
-        self.cegt = policy.name == "cegt"
-        self.idm = policy.name == "idm"
-        self.idm_constants = idm_constants(config.idm), mobil_constants(config.mobil)
         b, n = state.shape
-        self.params = _params(config, n)
-        self.periodic = int(config.road.periodic)
-        self.n_lanes = int(config.road.n_lanes)
+        self.codes, self.outside = self._plan(policy, (b, n))
+        is_cegt = self.codes == _CEGT
+        self.cegt = bool(is_cegt.any())  # A_causal and the imitation thresholds are drawn
+        self.cegt_mask = None if bool(is_cegt.all()) else is_cegt  # None: every vehicle
+        self.idm_constants = idm_constants(config.idm), mobil_constants(config.mobil)
+        self.params = params(config)
         self.heads = np.array([kernels.stream_head(seed, p) for p in
                                (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE)])
         ev = config.evolution
@@ -489,26 +803,49 @@ class Loop:
         self.path = tuple(np.ascontiguousarray(c) for c in
                           lanechange._unit_path(float(config.lane_change.duration)))
         copy = np.array
-        self.x, self.v = copy(state.x, dtype=float), copy(state.v, dtype=float)
-        self.lane, self.target = copy(state.lane, dtype=np.int64), copy(state.target_lane,
-                                                                          dtype=np.int64)
-        self.desired = copy(state.desired_lane, dtype=np.int64)
-        self.elapsed = copy(state.lc_elapsed, dtype=float)
-        self.lane_changes = copy(state.lane_changes, dtype=np.int64)
-        self.reward, self.cum_reward = copy(state.reward, dtype=float), copy(state.cum_reward,
-                                                                              dtype=float)
-        self.leader = copy(state.leader, dtype=np.int64)
-        self.moments = np.zeros((7, b, n))
-        self.c_bar, self.c_low, self.c_high = (copy(a, dtype=float) for a in
-                                               (state.c_bar, state.c_low, state.c_high))
-        self.total_sum = copy(state.total_reward_sum, dtype=float)
+        self.world = World(
+            x=copy(state.x, dtype=float), v=copy(state.v, dtype=float),
+            lane=copy(state.lane, dtype=np.int64), target=copy(state.target_lane, dtype=np.int64),
+            desired=copy(state.desired_lane, dtype=np.int64),
+            elapsed=copy(state.lc_elapsed, dtype=float),
+            lane_changes=copy(state.lane_changes, dtype=np.int64),
+            reward=copy(state.reward, dtype=float), cum_reward=copy(state.cum_reward, dtype=float),
+            leader=copy(state.leader, dtype=np.int64), moments=np.zeros((7, b, n)),
+            c_bar=copy(state.c_bar, dtype=float), c_low=copy(state.c_low, dtype=float),
+            c_high=copy(state.c_high, dtype=float),
+            total_sum=copy(state.total_reward_sum, dtype=float))
+        self.work = work(b, n, int(config.road.n_lanes), self.offsets.size)
         self.keys = np.zeros(0, dtype=np.int64)
         self.step_index = state.step
         self.draws = None
+        if self.outside:
+            self.style = run_style(config, seed, runs)
+            w, k = self.world, self.work
+            self.views = {name: _read_only(a) for name, a in dict(
+                x=k.x_new, v=w.v, lane=k.ln, target_lane=w.target, desired_lane=w.desired,
+                leader=k.ldr, follower=k.flw, gap=k.gap, gap_behind=k.gap_b, v_leader=k.v_ldr,
+                previous_reward=w.reward, c_bar=w.c_bar, cooperation=k.coop).items()}
 
-    def advance(self, recorder, count: int) -> None:
-        """Advance `count` steps in one compiled call, recording them through `recorder`."""
-        c, b, n = self.config, *self.x.shape
+    @staticmethod
+    def _plan(policy, shape):
+        """(codes, outside drivers) of a pure policy or a bound Mixed."""
+        if not isinstance(policy, Mixed):
+            drive = drive_of(policy)
+            outside = [(policy.name, policy, None)] if drive == Drive.OUTSIDE else []
+            return np.full(shape, int(drive), dtype=np.int64), outside
+        if policy.masks is None:
+            raise RuntimeError("fused.Loop: bind the Mixed to the batch first (for_batch)")
+        codes, outside = np.empty(shape, dtype=np.int64), []
+        for name, p, mask in zip(policy.drivers, policy.policies, policy.masks, strict=True):
+            drive = drive_of(p)
+            codes[mask] = int(drive)
+            if drive == Drive.OUTSIDE:
+                outside.append((name, p, mask))
+        return codes, outside
+
+    def _draws(self, count: int):
+        """(causal noise, imitation thresholds, imitation noise) of the next `count` steps."""
+        c, (b, n) = self.config, self.world.x.shape
         steps = np.arange(self.step_index + 1, self.step_index + count + 1)
         if self.draws is None:  # the draws of a block, made in place (fresh memory costs faults)
             self.draws = POOL.take((3 if self.cegt else 1, BLOCK, b, n))
@@ -522,31 +859,95 @@ class Loop:
             threshold = kernels.imitation_threshold(u, c.causal.alpha, c.causal.beta)
         else:
             causal_noise = threshold = np.zeros((count, 1, 1))
+        return steps, causal_noise, threshold, imitation_noise
+
+    def advance(self, recorder, count: int) -> None:
+        """Advance `count` steps, recording them through `recorder`: in one compiled call, or,
+        with outside drivers, step by step (`_step_outside`)."""
+        if self.outside:
+            for _ in range(count):
+                self._step_outside(recorder)
+            return
+        c, b = self.config, self.world.x.shape[0]
+        steps, causal_noise, threshold, imitation_noise = self._draws(count)
         slots = recorder.reserve(steps)
         rows = np.empty((count, len(ROW_FIELDS), b))
         t = recorder.totals
-        self.keys = _steps(self.params, self.periodic, self.n_lanes, self.cegt,
-                           np.nan if self.idm else float(c.evolution.p_imitation), self.idm,
-                           *self.idm_constants, self.heads, self.runs, self.step_index,
-                           self.x, self.v, self.lane, self.target, self.desired, self.elapsed,
-                           self.lane_changes, self.reward, self.cum_reward, self.leader,
-                           self.moments, self.c_bar, self.c_low, self.c_high, self.total_sum,
-                           self.keys, causal_noise, threshold, imitation_noise, self.offsets, *self.path,
-                           recorder.floats, recorder.ints, rows, slots, recorder.positions,
+        self.keys = _steps(self.params, self.world, self.work, self.codes, self.heads, self.runs,
+                           self.step_index, self.keys, causal_noise, threshold, imitation_noise,
+                           self.offsets, self.path, *self.idm_constants, recorder.floats,
+                           recorder.ints, rows, slots, recorder.positions,
                            float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
                            t.any_below, t.imitation, t.evolutionary, t.events_vehicle)
         self.step_index += count
-        if self.cegt:  # P_imitation of the kept steps (eq. 17), from their A_causal
-            kept = slots[slots < recorder.scratch_slot]  # consecutive (Recorder.reserve)
-            if kept.size:
-                held, at = slice(kept[0], kept[-1] + 1), recorder.field_index
-                causal.imitation_probability(recorder.floats[held, at["a_causal"]], c.causal.alpha,
-                                             c.causal.beta,
-                                             out=recorder.floats[held, at["p_imitation"]])
+        self._p_imitation(recorder, slots)
         recorder.commit(steps, slots, dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True)))
+
+    def _p_imitation(self, recorder, slots: np.ndarray) -> None:
+        """P_imitation of the CEGT vehicles in the kept steps (eq. 17), from their A_causal."""
+        if not self.cegt:
+            return
+        kept = slots[slots < recorder.scratch_slot]  # consecutive (Recorder.reserve)
+        if kept.size:
+            held, alpha, beta = slice(kept[0], kept[-1] + 1), self.config.causal.alpha, \
+                self.config.causal.beta
+            floats = recorder.floats[held]
+            if self.cegt_mask is None:
+                causal.imitation_probability(floats[:, F_A_CAUSAL], alpha, beta,
+                                             out=floats[:, F_P_IMITATION])
+            else:
+                np.copyto(floats[:, F_P_IMITATION],
+                          causal.imitation_probability(floats[:, F_A_CAUSAL], alpha, beta),
+                          where=self.cegt_mask)
+
+    def _step_outside(self, recorder) -> None:
+        """One step with outside drivers: phases 1-3 compiled, one decide call per outside driver
+        on the whole batch (its Observation: read-only views), phases 4-7 compiled."""
+        c, w, k = self.config, self.world, self.work
+        b, n = w.x.shape
+        steps, causal_noise, threshold, imitation_noise = self._draws(1)
+        slots = recorder.reserve(steps)
+        f, fi = recorder.floats[slots[0]], recorder.ints[slots[0]]
+        step = self.step_index
+        _until_decision(self.params, w, k, self.codes, self.heads, self.runs, step,
+                        causal_noise[0], threshold[0], imitation_noise[0], self.offsets,
+                        self.path, *self.idm_constants, f)
+        obs = Observation(y=_read_only(f[F_Y]), style=self.style, influence=None, **self.views)
+        draws = Draws(self.seed, self.runs, n, step + 1)
+        diagnostics: dict[str, np.ndarray] = {}
+        for name, policy, mask in self.outside:
+            d = complete(policy.decide(obs, draws), (b, n))
+            _put(k.target_speed, d.target_speed, mask)
+            _put(k.kind, d.kind, mask)
+            _put(k.a_c, d.a_causal, mask)
+            _put(k.p_imit, d.p_imitation, mask)
+            if d.lane_change is None:
+                _put(k.own_lc, False, mask)
+            else:
+                own = d.lane_change_own if (mask is None and d.lane_change_own is not None) \
+                    else True
+                _put(k.own_lc, own, mask)
+                _put(k.lc_request, d.lane_change, mask)
+            for key, value in d.diagnostics.items():  # named as Mixed.decide names them
+                diagnostics[f"{name}:{key}" if (mask is not None and key in diagnostics)
+                            else key] = value
+        rows = np.empty((1, len(ROW_FIELDS), b))
+        t = recorder.totals
+        self.keys = _after_decision(self.params, w, k, self.heads, self.runs, step, self.keys, f,
+                                    fi, rows[0], recorder.positions,
+                                    float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc,
+                                    t.min_gap, t.below, t.any_below, t.imitation, t.evolutionary,
+                                    t.events_vehicle)
+        self.step_index += 1
+        t.add_causal(f[F_A_CAUSAL])
+        self._p_imitation(recorder, slots)
+        row = dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True))
+        row.update({key: np.asarray(value)[None] for key, value in diagnostics.items()})
+        recorder.commit(steps, slots, row)
 
     def release(self) -> None:
         """Give the draw buffer back (storage.POOL) once the batch is done: nothing outside the
         loop ever sees it (thresholds and noise are read by the compiled step alone)."""
         draws, self.draws = self.draws, None
-        POOL.give(draws)
+        if draws is not None:
+            POOL.give(draws)

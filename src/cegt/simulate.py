@@ -273,13 +273,9 @@ def complete_block(config: Config, block: dict[str, np.ndarray]) -> dict[str, np
 Sink = Callable[[dict[str, np.ndarray], np.ndarray], None]  # (kept block, its step indices)
 STREAM_BLOCK_ROWS = 1 << 18  # rows (vehicle-steps) a sink receives at a time: ~60 MB of fields
 
-# The fields of a step as the recorder holds them: floats, then integers (kind and flags too);
-# "events" (new collision events per vehicle) feeds the totals and is not a trajectory field.
-FLOAT_FIELDS = ("x", "y", "v", "a", "vy", "ay", "gap", "ttc", "ttc_signed", "reward",
-                "reward_safety", "reward_efficiency", "reward_cooperation", "reward_collision",
-                "a_causal", "cum_reward", "causal_influence", "p_imitation")
-INT_FIELDS = ("lane", "target_lane", "kind", "in_collision", "changing_lane", "lane_changes",
-              "events")
+# The fields of a step as the recorder holds them (fused.FLOAT_FIELDS, fused.INT_FIELDS: floats,
+# then integers, kind and flags too; "events" feeds the totals and is not a trajectory field).
+FLOAT_FIELDS, INT_FIELDS = fused.FLOAT_FIELDS, fused.INT_FIELDS
 _NARROW = {"kind": np.int8, "in_collision": bool, "changing_lane": bool}
 
 
@@ -450,15 +446,17 @@ class BatchResult:
 
 
 def _add_block_adjustment(config: Config, recorder: Recorder, noise: np.ndarray,
-                          c_bar_before: np.ndarray) -> np.ndarray:
+                          c_bar_before: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """The compiled step's A_causal over the block it just committed (eq. 16), added to the
     totals for `total_reward_no_causal`: from the causal noise that block used (fused.Loop's
     draws, (steps, runs, vehicles)) and its rows' C_bar, with causal.adjustment's arithmetic, so
-    both paths add the same bits (tests/test_fused.py compares them). Returns the block's last
-    C_bar."""
+    both paths add the same bits (tests/test_fused.py compares them); 0 outside `mask` (the CEGT
+    vehicles of a mix; None: every vehicle). Returns the block's last C_bar."""
     c_bar = recorder.rows[-1]["c_bar"]  # (steps, runs)
     before = np.concatenate([c_bar_before[None], c_bar[:-1]])
     a_causal = causal.adjustment(config.causal.cm, noise, before)
+    if mask is not None:
+        a_causal = np.where(mask, a_causal, 0.0)
     for k in range(len(a_causal)):
         recorder.totals.add_causal(a_causal[k])
     return c_bar[-1]
@@ -477,11 +475,12 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                    advance: Advance | None = None, sink: Sink | None = None) -> BatchResult:
     """Simulate the given global run indices together, recording as `config.run` says.
 
-    `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. CEGT and
-    EGT on the engine's own motion take the compiled step (`fused`), which gives the same bits.
-    `sink` (see Recorder) receives the kept trajectory blocks instead of the result. A
-    `policies.mixed.Mixed` (drivers per vehicle) is bound to the batch's runs and takes the numpy
-    step.
+    `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. Where
+    `fused.supports` says so (CEGT, EGT, IDM and outside drivers, alone or mixed per vehicle, on
+    the engine's own motion) the compiled phases run the batch (`fused.Loop`), with the same
+    bits; everything else takes `step`. `sink` (see Recorder) receives the kept trajectory blocks
+    instead of the result. A `policies.mixed.Mixed` (drivers per vehicle) is bound to the batch's
+    runs first.
     """
     runs = np.asarray(runs, dtype=np.int64)
     if isinstance(policy, Mixed):  # drivers per vehicle: this batch's assignment
@@ -498,11 +497,13 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
         loop = fused.Loop(config, policy, seed, runs, state)
         c_bar = np.zeros(b)  # C_bar of the step before the block
         while loop.step_index < config.n_steps:
-            count = recorder.room(loop.step_index + 1,
-                                  min(fused.BLOCK, config.n_steps - loop.step_index))
+            # With outside drivers a step at a time (each decided in Python between two halves).
+            count = 1 if loop.outside else recorder.room(
+                loop.step_index + 1, min(fused.BLOCK, config.n_steps - loop.step_index))
             loop.advance(recorder, count)
-            if loop.cegt:
-                c_bar = _add_block_adjustment(config, recorder, loop.draws[1, :count], c_bar)
+            if loop.cegt and not loop.outside:  # (with outside drivers: added step by step)
+                c_bar = _add_block_adjustment(config, recorder, loop.draws[1, :count], c_bar,
+                                              loop.cegt_mask)
             if on_step is not None:
                 for _ in range(count):
                     on_step()
