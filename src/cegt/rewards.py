@@ -3,6 +3,10 @@
 Shapes broadcast: (runs, vehicles) for the realised step reward, (runs, vehicles, trials) when a
 policy scores trial speeds. The gap d is the bumper-to-bumper gap to the leader predicted at the
 look-ahead (`look_ahead`) from the speeds given.
+
+The compiled drivers score one trial at a time with the one-value forms `safety_at`,
+`efficiency_at` and `contact_at` (compiled, inlined where they are called), each the same IEEE
+operations as its array form here.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ import numpy as np
 
 from .config import Config
 from .dynamics import contact_distance
+from .jit import jit
 
 
 def look_ahead(config: Config) -> float:
@@ -79,3 +84,30 @@ def trial_terms(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_trial: 
         "efficiency": r.efficiency_base * ratio,
         "collision": np.where(contact_predicted(d, reach, veh.length), r.collision_penalty, 0.0),
     }
+
+
+# ---------------------------------------------------------------- one value at a time, compiled
+
+
+def _safety_at_py(d, base):
+    """R_safety = base / max(d, 1) of one predicted gap d (eq. 11); 0 where d is not finite (no
+    leader: gap = inf). The one-value form of `safety`."""
+    return base / max(d, 1.0) if np.isfinite(d) else 0.0
+
+
+def _efficiency_at_py(v_self, v_avg, base):
+    """R_efficiency = base * v_i / v_avg of one speed (eq. 12), the ratio 1 when v_avg <= 0. The
+    one-value form of `efficiency`; `efficiency_at(1.0, v_avg, base)` is R_efficiency per m/s of
+    own speed (Stackelberg's lattice, policies.stackelberg._reactions)."""
+    return base * (v_self / v_avg if v_avg > 0 else 1.0)
+
+
+def _contact_at_py(d, reach, length):
+    """Whether one predicted gap d puts the pair in contact (eq. 32): d + length < reach, the
+    contact distance (dynamics.contact_distance). The one-value form of `contact_predicted`."""
+    return d + length < reach
+
+
+safety_at = jit(_safety_at_py, _nrt=False, inline="always")
+efficiency_at = jit(_efficiency_at_py, _nrt=False, inline="always")
+contact_at = jit(_contact_at_py, _nrt=False, inline="always")

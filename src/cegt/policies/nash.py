@@ -33,7 +33,7 @@ from .. import kernels
 from ..config import Config
 from ..dynamics import contact_distance
 from ..random import Draws
-from ..rewards import look_ahead
+from ..rewards import contact_at, efficiency_at, look_ahead, safety_at
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 
 GAIN_TOL = 1e-9  # reward units: a deviation must gain more than this to count as an improvement
@@ -64,19 +64,17 @@ def _payoff_py(gap, v_ahead, s, v_avg, w_s, w_e, c):
     """w_s R_safety + w_e R_efficiency + P_collision of a player at speed s (eq. 11-12, Alg. 2).
 
     `gap` is today's bumper gap to the leader (inf for none), `v_ahead` the leader's speed assumed
-    over the look-ahead, `v_avg` the run's mean speed with s in place. R_safety = base / max(d, 1)
-    at the predicted gap d = gap + (v_ahead - s) h (0 without a leader, gap = inf, where d is
-    not finite: speeds are); R_efficiency = base *
-    s / v_avg (ratio 1 for v_avg <= 0); the collision penalty, a fact and not a preference, is not
-    weighted, and counts when d + length < d_safe (eq. 32). The weights are a driving style (Hang
-    et al. 2020); a player's true style is (1, 1), the step reward (rewards.trial_terms) without
-    its cooperation and causal terms, which are constant in the player's own choice.
+    over the look-ahead, `v_avg` the run's mean speed with s in place. The terms are those of the
+    step reward (`rewards.safety_at`, `efficiency_at`, `contact_at`) at the predicted gap d = gap
+    + (v_ahead - s) h; the collision penalty, a fact and not a preference, is not weighted. The
+    weights are a driving style (Hang et al. 2020); a player's true style is (1, 1), the step
+    reward (rewards.trial_terms) without its cooperation and causal terms, which are constant in
+    the player's own choice.
     """
     d = gap + (v_ahead - s) * c.horizon
-    safety = c.safety_base / max(d, 1.0) if gap < np.inf else 0.0
-    efficiency = c.efficiency_base * (s / v_avg if v_avg > 0 else 1.0)
-    collision = c.penalty if d + c.length < c.d_safe else 0.0
-    return w_s * safety + w_e * efficiency + collision
+    collision = c.penalty if contact_at(d, c.d_safe, c.length) else 0.0
+    return (w_s * safety_at(d, c.safety_base) + w_e * efficiency_at(s, v_avg, c.efficiency_base)
+            + collision)
 
 
 _payoff = kernels._jit(_payoff_py, _nrt=False, inline="always")
@@ -139,11 +137,10 @@ def _responses_py(trials, feasible, choice, profile, leader, gap, n, c, u, new, 
         ahead = profile[leader[i]] if leader[i] >= 0 else 0.0
         others = total - profile[i]
         g = gap[i]
-        row, ok = trials[i], feasible[i]
         for k in range(size):
-            t = row[k]
+            t = trials[i, k]
             score = _payoff(g, ahead, t, (others + t) / n, 1.0, 1.0, c)
-            u[k] = score if ok[k] else -np.inf
+            u[k] = score if feasible[i, k] else -np.inf
         best = _argmax(u, size)
         gain = u[best] - u[choice[i]]
         new[i] = best if gain > GAIN_TOL else choice[i]
@@ -153,48 +150,129 @@ def _responses_py(trials, feasible, choice, profile, leader, gap, n, c, u, new, 
     return most, moved
 
 
-def _solve_py(v, leader, gap, offsets, v_min, v_max, max_iterations, c, choice, speed,
-              converged, iterations, max_gain):
-    """Iterated simultaneous best response in every run (see `solve`), into the outputs."""
-    b_runs, n = v.shape
-    size = offsets.size
-    trials = np.empty((n, size))
-    feasible = np.empty((n, size), dtype=np.bool_)
-    profile = np.empty(n)
-    new = np.empty(n, dtype=np.int64)
-    u = np.empty(size)
-    stack, values = kernels.pairwise_scratch()
-    for b in range(b_runs):
-        _fill_grid(v[b], offsets, v_min, v_max, trials, feasible)
-        mine = choice[b]
-        mine[:] = 0  # index 0 of the grid is offset 0: keep the current speed
-        done, rounds, most = False, 0, np.inf
-        for _ in range(max_iterations):
-            for i in range(n):
-                profile[i] = trials[i, mine[i]]
-            most, moved = _responses(trials, feasible, mine, profile, leader[b], gap[b], float(n),
-                                     c, u, new, stack, values)
-            rounds += 1
-            if not moved:
-                done = True
-                break
-            mine[:] = new
-        if not done:
-            # The last iterate was never checked: what a deviation would still gain there.
-            for i in range(n):
-                profile[i] = trials[i, mine[i]]
-            most, _ = _responses(trials, feasible, mine, profile, leader[b], gap[b], float(n), c,
-                                 u, new, stack, values)
-        for i in range(n):
-            speed[b, i] = trials[i, mine[i]]
-        converged[b] = done
-        iterations[b] = rounds
-        max_gain[b] = most if (most >= 0.0 or most != most) else 0.0
-
-
-
 _responses = kernels._jit(_responses_py, _nrt=False)
-_solve = kernels._jit(_solve_py)
+
+
+class NashConstants(NamedTuple):
+    """What `decide_run` needs of the configuration, by name (`constants`)."""
+
+    payoff: PayoffConstants  # the payoff's (`_payoff`)
+    offsets: np.ndarray  # (K,) the trial offsets (policies.base.trial_offsets), offsets[0] = 0
+    v_min: float  # m/s, dynamics.v_min: trials below are infeasible (eq. 24)
+    v_max: float  # m/s, dynamics.v_max
+    max_iterations: int  # nash.max_iterations, the best-response budget
+
+
+def constants(config: Config) -> NashConstants:
+    """The constants of `decide_run` under `config`."""
+    ev, dyn = config.evolution, config.dynamics
+    return NashConstants(payoff_constants(config),
+                         np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step)),
+                         float(dyn.v_min), float(dyn.v_max), int(config.nash.max_iterations))
+
+
+def _scratch_py(n, size):
+    """The working arrays of `decide_run` for runs of n vehicles and `size` trials: make them once
+    (per batch, or per block of steps) and hand them to every call."""
+    stack, values = kernels.pairwise_scratch()
+    return (np.empty((n, size)), np.empty((n, size), dtype=np.bool_), np.empty(n),
+            np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64), np.empty(size), stack,
+            values)
+
+
+scratch = kernels._jit(_scratch_py)
+
+BEST_RESPONSE = int(DecisionKind.BEST_RESPONSE)
+DIAGNOSTICS = ("nash_converged", "nash_iterations", "nash_max_gain")  # the rows of `diag`
+
+
+def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, cooperation, style,
+                   drives, k, work, target_speed, kind, diag):
+    """The Nash decision of ONE run, compiled and allocation-free (the per-run decider).
+
+    Inputs, (n,) arrays of the run at decision time (x(t+1), v(t), as `Observation`): v speeds
+    (m/s), s road positions (m), lane, target_lane, leader, follower (-1 for none), gap,
+    gap_behind (m, inf for none), cooperation (the step's R_cooperation draws), style (the run's
+    Stackelberg style error, a float); drives: bool (n,), the vehicles this driver decides; k:
+    `NashConstants`; work: `scratch(n, K)`. Only v, leader, gap and drives are read (the others
+    are there so that every built-in game driver has one signature).
+
+    Every vehicle of the run is a player (driven or not: a Nash driver assumes the others play
+    the same game, as when the whole run is Nash); the game is solved by iterated simultaneous
+    best response from "keep the current speed" (`solve`). Writes, for the driven vehicles
+    only, target_speed[i] (m/s) and kind[i] = DecisionKind.BEST_RESPONSE, and, when any vehicle
+    is driven, diag[:3] = (converged 0/1, rounds computed, largest unilateral gain left >= 0);
+    with no vehicle driven nothing is computed or written. work[3] then holds each player's
+    trial index (into `v[i] + k.offsets`).
+    """
+    trials, feasible, profile, mine, new, u, stack, values = work
+    n = v.size
+    wanted = False
+    for i in range(n):
+        wanted = wanted or drives[i]
+    if not wanted:
+        return
+    c = k.payoff
+    nf = float(n)
+    _fill_grid(v, k.offsets, k.v_min, k.v_max, trials, feasible)
+    for i in range(n):
+        mine[i] = 0  # index 0 of the grid is offset 0: keep the current speed
+    done, rounds, most = False, 0, np.inf
+    for _ in range(k.max_iterations):
+        for i in range(n):
+            profile[i] = trials[i, mine[i]]
+        most, moved = _responses(trials, feasible, mine, profile, leader, gap, nf, c, u, new,
+                                 stack, values)
+        rounds += 1
+        if not moved:
+            done = True
+            break
+        for i in range(n):
+            mine[i] = new[i]
+    if not done:
+        # The last iterate was never checked: what a deviation would still gain there.
+        for i in range(n):
+            profile[i] = trials[i, mine[i]]
+        most, _ = _responses(trials, feasible, mine, profile, leader, gap, nf, c, u, new, stack,
+                             values)
+    for i in range(n):
+        if drives[i]:
+            target_speed[i] = trials[i, mine[i]]
+            kind[i] = BEST_RESPONSE
+    diag[0] = 1.0 if done else 0.0
+    diag[1] = float(rounds)
+    diag[2] = most if (most >= 0.0 or most != most) else 0.0
+
+
+decide_run = kernels._jit(_decide_run_py, _nrt=False)
+
+
+def _decide_batch_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, cooperation,
+                     style, drives, k, target_speed, kind, diag, choice):
+    """`decide_run` for every run of a batch ((B, n) arrays, style (B,)), into the outputs:
+    diag (B, 3), choice (B, n) the trial index of each player."""
+    b_runs, n = v.shape
+    work = scratch(n, k.offsets.size)
+    for b in range(b_runs):
+        decide_run(v[b], s[b], lane[b], target_lane[b], leader[b], follower[b], gap[b],
+                   gap_behind[b], cooperation[b], style[b], drives[b], k, work, target_speed[b],
+                   kind[b], diag[b])
+        for i in range(n):
+            choice[b, i] = work[3][i]
+
+
+_decide_batch = kernels._jit(_decide_batch_py)
+
+
+def batch_arrays(obs: Observation) -> tuple:
+    """The Observation's arrays in the order and types the compiled deciders take them (v, s,
+    lane, target_lane, leader, follower, gap, gap_behind, cooperation, style); s is x (a
+    position along the road; the game drivers do not read it)."""
+    f64, i64 = np.float64, np.int64
+    return tuple(np.ascontiguousarray(a, dtype=t) for a, t in (
+        (obs.v, f64), (obs.x, f64), (obs.lane, i64), (obs.target_lane, i64), (obs.leader, i64),
+        (obs.follower, i64), (obs.gap, f64), (obs.gap_behind, f64), (obs.cooperation, f64),
+        (np.broadcast_to(obs.style, obs.shape[:1]), f64)))
 
 
 @dataclass(frozen=True)
@@ -208,29 +286,26 @@ class Equilibrium:
     max_gain: np.ndarray  # (B,) largest unilateral gain left at the returned profile
 
 
-def solve(obs: Observation, config: Config) -> Equilibrium:
+def solve(obs: Observation, config: Config,
+          drives: np.ndarray | None = None) -> Equilibrium:
     """Iterated simultaneous best response from "keep the current speed" (docs/baselines.md).
 
     Round k computes every player's best response to profile s_k. If no one changes, s_k is an
     equilibrium and the run has converged after k rounds; otherwise s_{k+1} is the responses.
     Each run stops when it has converged, or after `nash.max_iterations` rounds, when it keeps
     the last iterate s_{max+1}, and `max_gain` is what a deviation would still gain there.
+    `drives` (bool (B, N), default all): the vehicles whose speeds are wanted (`decide_run`);
+    the others' speeds are NaN, and so is everything of a run with none.
     """
-    ev, dyn = config.evolution, config.dynamics
     b, n = obs.shape
-    choice = np.empty((b, n), dtype=np.int64)
-    speed = np.empty((b, n))
-    converged = np.empty(b, dtype=bool)
-    iterations = np.empty(b, dtype=np.int64)
-    max_gain = np.empty(b)
-    _solve(np.ascontiguousarray(obs.v, dtype=np.float64),
-           np.ascontiguousarray(obs.leader, dtype=np.int64),
-           np.ascontiguousarray(obs.gap, dtype=np.float64),
-           trial_offsets(ev.trial_range, ev.trial_step), float(dyn.v_min), float(dyn.v_max),
-           int(config.nash.max_iterations), payoff_constants(config), choice, speed, converged,
-           iterations, max_gain)
-    return Equilibrium(choice=choice, speed=speed, converged=converged, iterations=iterations,
-                       max_gain=max_gain)
+    drives = np.ones((b, n), dtype=bool) if drives is None else np.ascontiguousarray(drives, bool)
+    choice = np.zeros((b, n), dtype=np.int64)
+    speed = np.full((b, n), np.nan)
+    kind = np.zeros((b, n), dtype=np.int8)
+    diag = np.full((b, 3), np.nan)
+    _decide_batch(*batch_arrays(obs), drives, constants(config), speed, kind, diag, choice)
+    return Equilibrium(choice=choice, speed=speed, converged=diag[:, 0] == 1.0,
+                       iterations=diag[:, 1].astype(np.int64), max_gain=diag[:, 2])
 
 
 @register("nash")
@@ -240,11 +315,11 @@ class Nash:
     name: str = "nash"
 
     def decide(self, obs: Observation, draws: Draws) -> Decision:
-        eq = solve(obs, self.config)
-        return Decision(
-            target_speed=eq.speed,
-            kind=np.full(obs.shape, DecisionKind.BEST_RESPONSE, dtype=np.int8),
-            a_causal=np.zeros(obs.shape), p_imitation=np.full(obs.shape, np.nan),
-            diagnostics={"nash_converged": eq.converged.astype(float),
-                         "nash_iterations": eq.iterations.astype(float),
-                         "nash_max_gain": eq.max_gain})
+        b, n = obs.shape
+        speed, kind = np.empty((b, n)), np.empty((b, n), dtype=np.int8)
+        diag, choice = np.empty((b, 3)), np.empty((b, n), dtype=np.int64)
+        _decide_batch(*batch_arrays(obs), np.ones((b, n), dtype=bool), constants(self.config),
+                      speed, kind, diag, choice)
+        return Decision(target_speed=speed, kind=kind, a_causal=np.zeros(obs.shape),
+                        p_imitation=np.full(obs.shape, np.nan),
+                        diagnostics=dict(zip(DIAGNOSTICS, diag.T.copy(), strict=True)))

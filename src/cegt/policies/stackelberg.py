@@ -29,6 +29,7 @@ time.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,7 +37,16 @@ from .. import kernels
 from ..config import Config
 from ..random import Draws
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
-from .nash import _argmax, _fill_grid, _payoff, payoff_constants, trial_grid
+from ..rewards import contact_at, efficiency_at, safety_at
+from .nash import (
+    PayoffConstants,
+    _argmax,
+    _fill_grid,
+    _payoff,
+    batch_arrays,
+    payoff_constants,
+    trial_grid,
+)
 
 __all__ = ["PairGame", "Stackelberg", "assumed_style", "lattice", "solve_pairs", "trial_grid"]
 
@@ -49,7 +59,9 @@ def assumed_style(style_error: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a relative error; the clip keeps a large negative draw from predicting a follower that seeks
     small gaps (P(1 + e < 0) = 4e-4 at the default sd 0.3).
     """
-    return np.maximum(0.0, 1.0 + style_error), np.ones_like(style_error)
+    e = np.asarray(style_error, dtype=float)
+    w_s = np.array([_assumed_weight(x) for x in e.ravel().tolist()]).reshape(e.shape)
+    return w_s, np.ones_like(e)
 
 
 @dataclass(frozen=True)
@@ -78,7 +90,7 @@ def lattice(config: Config) -> tuple[np.ndarray, np.ndarray, int]:
     return shifts, k, k_max
 
 
-def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v_leader, shifts,
+def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shifts,
                   k, k_max, rank, direct, c, t_gap, t_eff, u, scratch, reaction):
     """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
 
@@ -104,7 +116,7 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v_lead
     if direct:
         for a in range(size):
             lead = trials[i, a]
-            seen = lead if follows_me else v_leader[f]
+            seen = lead if follows_me else (v[leader[f]] if leader[f] >= 0 else 0.0)
             for j in range(size):
                 ft = trials[f, j]
                 score = _payoff(f_gap, seen, ft, ((rest + lead) + ft) / n, w_s, w_e, c)
@@ -113,9 +125,9 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v_lead
         return
     for m in range(shifts.size):
         d = f_gap + ((v_i + shifts[m]) - v_f) * c.horizon
-        safety = c.safety_base / max(d, 1.0) if np.isfinite(d) else 0.0
-        t_gap[m] = w_s * safety + (c.penalty if d + c.length < c.d_safe else 0.0)
-        t_eff[m] = w_e * (c.efficiency_base * (1.0 / t_eff[m] if t_eff[m] > 0 else 1.0))
+        t_gap[m] = w_s * safety_at(d, c.safety_base) + (
+            c.penalty if contact_at(d, c.d_safe, c.length) else 0.0)
+        t_eff[m] = w_e * efficiency_at(1.0, t_eff[m], c.efficiency_base)  # per m/s of own speed
     # Leader trials a and follower trials c both by increasing k (position p, q = k + k_max):
     # T_gap[k_a - k_c + 2 k_max] = t_gap[p - q + 2 k_max], T_eff[k_a + k_c + 2 k_max] =
     # t_eff[p + q], so for one c the cells of every a are read in order, and each a keeps its
@@ -140,90 +152,189 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v_lead
 _reactions = kernels._jit(_reactions_py, _nrt=False)
 
 
-def _solve_py(v, leader, follower, gap, v_leader, w_s, offsets, v_min, v_max, shifts, k, k_max,
-              direct, c, leader_speed, predicted, u_leader, reaction, target):
-    """Every run's pair games and rear-most responses (see `solve_pairs`), into the outputs."""
-    b_runs, n = v.shape
-    size = offsets.size
-    nf = float(n)
-    trials = np.empty((n, size))
-    feasible = np.empty((n, size), dtype=np.bool_)
-    t_gap = np.empty(shifts.size)
-    t_eff = np.empty(shifts.size)
-    u = np.empty(size)
-    scratch = np.empty(size, dtype=np.int64)
-    rank = np.empty(size, dtype=np.int64)  # grid index of the trial of k = q - k_max
-    for j in range(size):
-        rank[k[j] + k_max] = j
+LEADER, FOLLOWER = int(DecisionKind.LEADER), int(DecisionKind.FOLLOWER)
+DIAGNOSTICS = ("stackelberg_assumed_safety_weight",)  # the rows of `diag`
+
+
+class StackelbergConstants(NamedTuple):
+    """What `decide_run` needs of the configuration, by name (`constants`)."""
+
+    payoff: PayoffConstants  # the payoff's (nash._payoff)
+    offsets: np.ndarray  # (K,) the trial offsets (policies.base.trial_offsets), offsets[0] = 0
+    v_min: float  # m/s, dynamics.v_min: trials below are infeasible (eq. 24)
+    v_max: float  # m/s, dynamics.v_max
+    shifts: np.ndarray  # (L,) m/s, the lattice shifts (`lattice`)
+    grid_k: np.ndarray  # (K,) trial j is v + grid_k[j] * evolution.trial_step
+    k_max: int  # round(trial_range / trial_step)
+    rank: np.ndarray  # (K,) grid index of the trial of k = q - k_max
+    direct: bool  # evaluate every follower table cell by cell (tests; the same results)
+
+
+def constants(config: Config, direct: bool = False) -> StackelbergConstants:
+    """The constants of `decide_run` under `config`."""
+    ev, dyn = config.evolution, config.dynamics
+    shifts, k, k_max = lattice(config)
+    rank = np.empty(k.size, dtype=np.int64)
+    rank[k + k_max] = np.arange(k.size)
+    return StackelbergConstants(
+        payoff_constants(config),
+        np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step)), float(dyn.v_min),
+        float(dyn.v_max), shifts, k, int(k_max), rank, bool(direct))
+
+
+def _scratch_py(n, size, n_shifts):
+    """The working arrays of `decide_run` for runs of n vehicles, `size` trials and `n_shifts`
+    lattice shifts: make them once (per batch, or per block of steps) and hand them to every
+    call. After a call, work[9:13] hold the run's pair games (see `decide_run`)."""
     stack, values = kernels.pairwise_scratch()
-    for b in range(b_runs):
-        _fill_grid(v[b], offsets, v_min, v_max, trials, feasible)
-        total = kernels._pairwise_sum(v[b], 0, n, stack, values)
-        for i in range(n):
-            f = follower[b, i]
-            if f < 0:
-                leader_speed[b, i] = v[b, i]
-                predicted[b, i] = np.nan
-                u_leader[b, i, :] = np.nan
-                reaction[b, i, :] = -1
-                continue
-            rest = (total - v[b, i]) - v[b, f]  # everyone but the pair, at current speeds
-            _reactions(trials, feasible, i, f, rest, nf, w_s[b], 1.0, gap[b], leader[b],
-                       v_leader[b], shifts, k, k_max, rank, direct, c, t_gap, t_eff, u,
-                       scratch, reaction[b, i])
-            # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed.
-            ahead = v_leader[b, i] if leader[b, i] >= 0 else 0.0
+    return (np.empty((n, size)), np.empty((n, size), dtype=np.bool_), np.empty(n_shifts),
+            np.empty(n_shifts), np.empty(size), np.empty(size, dtype=np.int64),
+            np.empty(n, dtype=np.bool_), stack, values,
+            np.empty(n), np.empty(n), np.empty((n, size)), np.empty((n, size), dtype=np.int64))
+
+
+scratch = kernels._jit(_scratch_py)
+
+
+def _assumed_weight_py(style_error):
+    """w_safety = max(0, 1 + e) the leader assumes for followers (`assumed_style`)."""
+    return max(0.0, 1.0 + style_error)
+
+
+_assumed_weight = kernels._jit(_assumed_weight_py, _nrt=False, inline="always")
+
+
+def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, cooperation, style,
+                   drives, k, work, target_speed, kind, diag):
+    """The Stackelberg decision of ONE run, compiled and allocation-free (the per-run decider).
+
+    Inputs, (n,) arrays of the run at decision time (x(t+1), v(t), as `Observation`): v speeds
+    (m/s), s road positions (m), lane, target_lane, leader, follower (-1 for none), gap,
+    gap_behind (m, inf for none), cooperation (the step's R_cooperation draws), style (the run's
+    relative style error e, a float: `state.run_style`); drives: bool (n,), the vehicles this
+    driver decides; k: `StackelbergConstants`; work: `scratch(n, K, L)`. Only v, leader,
+    follower, gap, style and drives are read (the others are there so that every built-in game
+    driver has one signature); a leader's speed is v[leader] (0 for none), as `obs.v_leader`.
+
+    Every vehicle with a follower f leads the pair (i, f) (module docstring): its choice depends
+    on that pair alone. A vehicle without one best-responds to its leader's planned speed with
+    the run's mean over everyone's planned speeds, so it needs every pair of the run. The pairs
+    solved are those of driven leaders, and all of them when a driven vehicle has no follower;
+    the results of the driven vehicles are therefore those of the whole run decided, then picked.
+    Writes, for the driven vehicles only, target_speed[i] (m/s) and kind[i] (LEADER with a
+    follower, FOLLOWER without), and diag[0] = the assumed safety weight max(0, 1 + e). work[9:13]
+    = (leader_speed (n,): a solved pair leader's choice, else v; predicted (n,): its follower's
+    predicted reaction, else NaN; u_leader (n, K): the leader's payoff of each trial against the
+    reaction, else NaN; reaction (n, K): the follower trial c*(a) predicted, else -1) for the
+    pairs solved.
+    """
+    (trials, feasible, t_gap, t_eff, u, best, solve, stack, values, leader_speed, predicted,
+     u_leader, reaction) = work
+    n = v.size
+    size = k.offsets.size
+    nf = float(n)
+    c = k.payoff
+    w_s = _assumed_weight(style)
+    diag[0] = w_s
+    rear = False  # a driven vehicle without a follower: every pair is needed
+    for i in range(n):
+        rear = rear or (drives[i] and follower[i] < 0)
+    wanted = False
+    for i in range(n):
+        solve[i] = follower[i] >= 0 and (rear or drives[i])
+        wanted = wanted or solve[i]
+    if wanted or rear:
+        _fill_grid(v, k.offsets, k.v_min, k.v_max, trials, feasible)
+    total = kernels._pairwise_sum(v, 0, n, stack, values) if wanted else 0.0
+    for i in range(n):
+        f = follower[i]
+        if not solve[i]:
+            leader_speed[i] = v[i]
+            predicted[i] = np.nan
             for a in range(size):
-                t = trials[i, a]
-                u_leader[b, i, a] = _payoff(gap[b, i], ahead, t, ((rest + t) + trials[
-                    f, reaction[b, i, a]]) / nf, 1.0, 1.0, c) if feasible[i, a] else -np.inf
-            best = _argmax(u_leader[b, i], size)  # ties to the trial closest to its own speed
-            leader_speed[b, i] = trials[i, best]
-            predicted[b, i] = trials[f, reaction[b, i, best]]
-        # The rear-most vehicles: true-style best responses to their leaders' planned speeds.
-        planned = leader_speed[b]  # a pair leader's choice, else the current speed
-        total = kernels._pairwise_sum(planned, 0, n, stack, values)
-        for i in range(n):
-            if follower[b, i] >= 0:
-                target[b, i] = planned[i]
-                continue
-            ahead = planned[leader[b, i]] if leader[b, i] >= 0 else 0.0
-            others = total - planned[i]
-            for j in range(size):
-                t = trials[i, j]
-                u[j] = _payoff(gap[b, i], ahead, t, (others + t) / nf, 1.0, 1.0, c) \
-                    if feasible[i, j] else -np.inf
-            target[b, i] = trials[i, _argmax(u, size)]
+                u_leader[i, a] = np.nan
+                reaction[i, a] = -1
+            continue
+        rest = (total - v[i]) - v[f]  # everyone but the pair, at current speeds
+        _reactions(trials, feasible, i, f, rest, nf, w_s, 1.0, gap, leader, v, k.shifts,
+                   k.grid_k, k.k_max, k.rank, k.direct, c, t_gap, t_eff, u, best, reaction[i])
+        # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed.
+        ahead = v[leader[i]] if leader[i] >= 0 else 0.0
+        for a in range(size):
+            t = trials[i, a]
+            u_leader[i, a] = _payoff(gap[i], ahead, t, ((rest + t) + trials[
+                f, reaction[i, a]]) / nf, 1.0, 1.0, c) if feasible[i, a] else -np.inf
+        top = _argmax(u_leader[i], size)  # ties to the trial closest to its own speed
+        leader_speed[i] = trials[i, top]
+        predicted[i] = trials[f, reaction[i, top]]
+        if drives[i]:
+            target_speed[i] = leader_speed[i]
+            kind[i] = LEADER
+    if not rear:
+        return
+    # The rear-most vehicles: true-style best responses to their leaders' planned speeds.
+    planned = leader_speed  # a pair leader's choice, else the current speed
+    total = kernels._pairwise_sum(planned, 0, n, stack, values)
+    for i in range(n):
+        if follower[i] >= 0 or not drives[i]:
+            continue
+        ahead = planned[leader[i]] if leader[i] >= 0 else 0.0
+        others = total - planned[i]
+        for j in range(size):
+            t = trials[i, j]
+            u[j] = _payoff(gap[i], ahead, t, (others + t) / nf, 1.0, 1.0, c) \
+                if feasible[i, j] else -np.inf
+        target_speed[i] = trials[i, _argmax(u, size)]
+        kind[i] = FOLLOWER
 
 
-_solve = kernels._jit(_solve_py)
+decide_run = kernels._jit(_decide_run_py, _nrt=False)
 
 
-def solve_pairs(obs: Observation, config: Config, direct: bool = False) -> PairGame:
+def _decide_batch_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, cooperation,
+                     style, drives, k, target_speed, kind, diag, leader_speed, predicted,
+                     u_leader, reaction):
+    """`decide_run` for every run of a batch ((B, n) arrays, style (B,)), into the outputs:
+    diag (B, 1); the pair games (B, n), (B, n, K) when `leader_speed` has B rows (else not kept)."""
+    b_runs, n = v.shape
+    work = scratch(n, k.offsets.size, k.shifts.size)
+    keep = leader_speed.shape[0] == b_runs
+    for b in range(b_runs):
+        decide_run(v[b], s[b], lane[b], target_lane[b], leader[b], follower[b], gap[b],
+                   gap_behind[b], cooperation[b], style[b], drives[b], k, work, target_speed[b],
+                   kind[b], diag[b])
+        if keep:
+            leader_speed[b] = work[9]
+            predicted[b] = work[10]
+            u_leader[b] = work[11]
+            reaction[b] = work[12]
+
+
+_decide_batch = kernels._jit(_decide_batch_py)
+
+
+def solve_pairs(obs: Observation, config: Config, direct: bool = False,
+                drives: np.ndarray | None = None) -> PairGame:
     """Every (vehicle, its follower) pair's Stackelberg solution, and the rear-most responses.
 
     For each leader trial a the follower's predicted reaction is c*(a) = argmax_c U_f^assumed(a,
     c) (`_reactions`); the leader plays a* = argmax_a U_leader(a, c*(a)), its payoff the selfish
     one against the mean speed with a and c*(a) in place. A vehicle without a follower plays its
     true-style best response to its leader's planned speed. `direct`: evaluate every follower
-    table cell by cell instead of on the lattice (for the tests; the same results).
+    table cell by cell instead of on the lattice (for the tests; the same results). `drives`
+    (bool (B, N), default all): the vehicles whose targets are wanted (`decide_run`); the
+    others' targets are NaN.
     """
-    ev, dyn = config.evolution, config.dynamics
     b, n = obs.shape
-    offsets = trial_offsets(ev.trial_range, ev.trial_step)
-    shifts, k, k_max = lattice(config)
-    w_s, _ = assumed_style(np.asarray(obs.style, dtype=float))
-    leader_speed, predicted, target = np.empty((b, n)), np.empty((b, n)), np.empty((b, n))
-    u_leader = np.empty((b, n, offsets.size))
-    reaction = np.empty((b, n, offsets.size), dtype=np.int64)
-    _solve(np.ascontiguousarray(obs.v, dtype=np.float64),
-           np.ascontiguousarray(obs.leader, dtype=np.int64),
-           np.ascontiguousarray(obs.follower, dtype=np.int64),
-           np.ascontiguousarray(obs.gap, dtype=np.float64),
-           np.ascontiguousarray(obs.v_leader, dtype=np.float64),
-           np.ascontiguousarray(w_s, dtype=np.float64), offsets, float(dyn.v_min),
-           float(dyn.v_max), shifts, k, k_max, bool(direct), payoff_constants(config),
-           leader_speed, predicted, u_leader, reaction, target)
+    k = constants(config, direct)
+    size = k.offsets.size
+    drives = np.ones((b, n), dtype=bool) if drives is None else np.ascontiguousarray(drives, bool)
+    target, kind, diag = np.full((b, n), np.nan), np.zeros((b, n), dtype=np.int8), np.empty((b, 1))
+    leader_speed, predicted = np.empty((b, n)), np.empty((b, n))
+    u_leader = np.empty((b, n, size))
+    reaction = np.empty((b, n, size), dtype=np.int64)
+    _decide_batch(*batch_arrays(obs), drives, k, target, kind, diag, leader_speed, predicted,
+                  u_leader, reaction)
     return PairGame(leader_speed=leader_speed, predicted_follower=predicted,
                     has_pair=obs.follower >= 0, u_leader=u_leader, reaction=reaction,
                     target=target)
@@ -236,9 +347,12 @@ class Stackelberg:
     name: str = "stackelberg"
 
     def decide(self, obs: Observation, draws: Draws) -> Decision:
-        game = solve_pairs(obs, self.config)
-        kind = np.where(game.has_pair, DecisionKind.LEADER, DecisionKind.FOLLOWER).astype(np.int8)
-        w_s, _ = assumed_style(np.asarray(obs.style, dtype=float))
-        return Decision(target_speed=game.target, kind=kind, a_causal=np.zeros(obs.shape),
+        b, n = obs.shape
+        target, kind, diag = np.empty((b, n)), np.empty((b, n), dtype=np.int8), np.empty((b, 1))
+        none, k = np.empty((0, n)), constants(self.config)
+        _decide_batch(*batch_arrays(obs), np.ones((b, n), dtype=bool), k, target, kind, diag,
+                      none, none, np.empty((0, n, k.offsets.size)),
+                      np.empty((0, n, k.offsets.size), dtype=np.int64))
+        return Decision(target_speed=target, kind=kind, a_causal=np.zeros(obs.shape),
                         p_imitation=np.full(obs.shape, np.nan),
-                        diagnostics={"stackelberg_assumed_safety_weight": w_s})
+                        diagnostics={DIAGNOSTICS[0]: diag[:, 0].copy()})
