@@ -128,21 +128,24 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
         t_gap[m] = w_s * safety_at(d, c.safety_base) + (
             c.penalty if contact_at(d, c.d_safe, c.length) else 0.0)
         t_eff[m] = w_e * efficiency_at(1.0, t_eff[m], c.efficiency_base)  # per m/s of own speed
-    # Leader trials a and follower trials c both by increasing k (position p, q = k + k_max):
-    # T_gap[k_a - k_c + 2 k_max] = t_gap[p - q + 2 k_max], T_eff[k_a + k_c + 2 k_max] =
-    # t_eff[p + q], so for one c the cells of every a are read in order, and each a keeps its
-    # running maximum (`top`, the first in grid order: trial rank[q]) in its own lane.
+    # Leader trials a by increasing k (position p = k_a + k_max), follower trials c in grid order
+    # (j, at q = k[j] + k_max): T_gap[k_a - k_c + 2 k_max] = t_gap[p - q + 2 k_max] and
+    # T_eff[k_a + k_c + 2 k_max] = t_eff[p + q], so for one c the cells of every a are read in
+    # order, and each a keeps its running maximum (`top`) in its own lane. The c come in grid
+    # order, so only a strictly greater value replaces the maximum: the first maximum in grid
+    # order, numpy's argmax (a branch-free select, which the compiler vectorises over p).
     top, best = u[:size], scratch[:size]
     top[:] = -np.inf
     best[:] = 0
-    for q in range(size):
-        j = rank[q]
+    for j in range(size):
         if not feasible[f, j]:
             continue  # -inf never wins (all -inf: argmax 0, which `best` holds)
         ft = trials[f, j]
+        q = k[j] + k_max
+        at_gap = 2 * k_max - q  # t_gap[p + at_gap] = T_gap of (trial at p, trial j)
         for p in range(size):
-            x = t_gap[p - q + 2 * k_max] + ft * t_eff[p + q]
-            take = x > top[p] or (x == top[p] and j < best[p])
+            x = t_gap[p + at_gap] + ft * t_eff[p + q]
+            take = x > top[p]
             top[p] = x if take else top[p]
             best[p] = j if take else best[p]
     for p in range(size):
