@@ -15,11 +15,15 @@ round in which no one changes certifies the profile as an equilibrium on the gri
 deviation gains more than `GAIN_TOL`). Runs that do not converge keep the last iterate, and say so
 in the diagnostics (`nash_converged` = 0, `nash_max_gain` > 0).
 
-The search runs compiled (`_solve`, through `kernels._jit`), looping over runs, rounds, players and
-trials; the payoff of a trial is `_payoff`, the one place the game drivers' selfish payoff is
-written. It performs numpy's operations in numpy's order (the run's speed sum as numpy's pairwise
-summation, `kernels._pairwise_sum`; argmax's first maximum), so results are those of the former
-vectorised solver bit for bit. There is no numpy twin.
+The search runs compiled: `decide_run` decides one run from the arrays the compiled step holds at
+decision time, allocation-free (scratch from `scratch`, constants by name in `NashConstants`), for
+the vehicles of a mask (a mixed run's Nash vehicles); `Nash.decide` and `solve` loop over a batch's
+runs through it (`_decide_batch`), so the game is written once. The payoff of a trial is
+`_payoff`, the one place the game drivers' selfish payoff is composed, from the step reward's
+one-value terms (`rewards.safety_at`, `efficiency_at`, `contact_at`). It performs numpy's
+operations in numpy's order (the run's speed sum as numpy's pairwise summation,
+`kernels._pairwise_sum`; argmax's first maximum), so results are those of the former vectorised
+solver bit for bit. There is no numpy twin.
 """
 
 from __future__ import annotations

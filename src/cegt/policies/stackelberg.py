@@ -6,7 +6,7 @@ the leader optimises against the follower's optimal reaction predicted with an *
 
 Every vehicle i that has a follower f (`obs.follower`) leads the pair (i, f). Both play the trial
 grid of CEGT's mutation (eq. 23-24). The leader's payoff is the selfish step reward
-(`nash.selfish_payoff`, true style (1, 1)): R_safety at the gap predicted from its own leader's
+(`nash._payoff`, true style (1, 1)): R_safety at the gap predicted from its own leader's
 *current* speed (all pairs are solved at once, so the vehicle ahead is taken as given), R_efficiency
 against the run's mean speed with the pair's two choices in place and everyone else at the current
 speed, and the collision penalty. The follower's reaction to each leader trial is predicted with the
@@ -19,11 +19,15 @@ on the (runs, pairs, leader trial, follower trial) payoff tensor. A vehicle with
 (the rear-most of its lane) plays follower: its true-style best response to its leader's
 Stackelberg choice.
 
-Everything runs compiled (`_solve`, through `kernels._jit`), looping over runs, pairs and trials,
-with the payoff `nash._payoff`. It performs numpy's operations in numpy's order, so results are
-those of the former vectorised solver (a (runs, pairs, K, K) tensor in chunks of runs) bit for bit;
-there is no numpy twin and no tensor: a pair's follower table is evaluated one leader trial at a
-time.
+Everything runs compiled: `decide_run` decides one run from the arrays the compiled step holds at
+decision time, allocation-free (scratch from `scratch`, constants by name in
+`StackelbergConstants`), for the vehicles of a mask (solving only the pairs they need);
+`Stackelberg.decide` and `solve_pairs` loop over a batch's runs through it (`_decide_batch`). A
+trial is scored with `nash._payoff`, and the follower's table on the lattice (`_reactions`) with
+the same one-value reward terms (`rewards.safety_at`, `efficiency_at`, `contact_at`). It performs
+numpy's operations in numpy's order, so results are those of the former vectorised solver (a
+(runs, pairs, K, K) tensor in chunks of runs) bit for bit; there is no numpy twin and no tensor:
+a pair's follower table is evaluated one follower trial at a time.
 """
 
 from __future__ import annotations
@@ -36,8 +40,8 @@ import numpy as np
 from .. import kernels
 from ..config import Config
 from ..random import Draws
-from .base import Decision, DecisionKind, Observation, register, trial_offsets
 from ..rewards import contact_at, efficiency_at, safety_at
+from .base import Decision, DecisionKind, Observation, register, trial_offsets
 from .nash import (
     PayoffConstants,
     _argmax,
@@ -101,7 +105,7 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     order and every leader trial's running maximum is independent of the others'. Otherwise (f
     follows another vehicle, whose current speed it then reacts to, or some mean speed is 0)
     `_payoff` cell by cell (`direct`, also forced by the caller). -inf for the follower's
-    infeasible trials; u and scratch hold K.
+    infeasible trials; v is the run's current speeds; u and scratch hold K.
     """
     size = trials.shape[1]
     v_i, v_f = trials[i, 0], trials[f, 0]  # index 0 is offset 0: the current speeds
