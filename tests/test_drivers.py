@@ -53,7 +53,7 @@ def test_defaults_do_not_mix_and_keep_the_engine_path():
     assert fused.supports(config, make_policy("cegt", config), None)
     assert fused.supports(mixed, policy, None)  # a mix of built-ins runs compiled (fused.Loop)
     nash = config_of("case1", 'drivers.assign=["3-4=nash"]')
-    assert not fused.supports(nash, make_policy("cegt", nash).for_batch(0, np.arange(2)), None)
+    assert fused.supports(nash, make_policy("cegt", nash).for_batch(0, np.arange(2)), None)
 
 
 # ---------------------------------------------------------------- the assignment

@@ -169,9 +169,39 @@ def test_bad_outside_decisions_are_the_same_error_on_both_paths(monkeypatch, wha
     assert "\n" not in errors[0]
 
 
-def test_what_the_phases_cannot_run_yet_takes_the_numpy_step():
-    config = resolve_config("case1", "cegt", overrides=['drivers.assign=["2=stackelberg"]'])
-    assert not fused.supports(config, make_policy("cegt", config), None)
+def test_every_built_in_driver_has_a_compiled_code_and_the_rest_takes_the_numpy_step():
     pure = resolve_config("case1", "nash")
-    assert not fused.supports(pure, make_policy("nash", pure), None)
-    assert fused.drive_of(make_policy("idm", pure)) == fused.Drive.IDM
+    codes = {name: fused.drive_of(make_policy(name, pure))
+             for name in ("cegt", "egt", "idm", "nash", "stackelberg")}
+    assert codes == {"cegt": fused.Drive.CEGT, "egt": fused.Drive.EGT, "idm": fused.Drive.IDM,
+                     "nash": fused.Drive.NASH, "stackelberg": fused.Drive.STACKELBERG}
+    config = resolve_config("case1", "cegt", overrides=['drivers.assign=["2=stackelberg"]'])
+    assert fused.supports(config, make_policy("cegt", config), None)
+    assert not fused.supports(pure, make_policy("nash", pure), lambda s: s)  # SUMO's motion
+    reading = resolve_config("case1", "nash", overrides=["collision.distance=gap"])
+    assert not fused.supports(reading, make_policy("nash", reading), None)
+
+
+GAMES = [
+    ("case1", "nash", []),
+    ("case2", "stackelberg", ["lane_change.probability=1"]),
+    ("case1", "cegt", ['drivers.assign=["2=nash", "4=stackelberg"]',
+                       "collision.d_safe=9", "vehicles.gap_low=1", "vehicles.gap_high=6"]),
+    ("highway", "stackelberg", ["vehicles.n_vehicles=30", "drivers.share=0.5",
+                                "drivers.background=nash"]),
+    ("ring", "nash", ["vehicles.n_vehicles=30", "road.length=500", "drivers.share=0.5",
+                      "drivers.background=idm"]),
+    ("case1", "nash", [f'drivers.assign=["3-4={EXAMPLE}"]']),  # beside an outside driver
+]
+
+
+@pytest.mark.parametrize(("scenario", "policy", "overrides"), GAMES)
+def test_game_drivers_compiled_are_the_numpy_steps(monkeypatch, scenario, policy, overrides):
+    compiled = batch(scenario, policy, overrides, "fused", monkeypatch)
+    assert_identical(compiled, batch(scenario, policy, overrides, "numpy", monkeypatch))
+    kinds = set(np.unique(compiled.trajectories["kind"][1:]))
+    assert kinds & {3, 4, 5}  # best response, leader or follower
+    games = {"nash_converged", "stackelberg_assumed_safety_weight"} & set(compiled.steps)
+    assert games  # the game's per-run diagnostics are recorded as on the numpy step
+    for name in games:
+        assert np.isfinite(compiled.steps[name][1:]).all()

@@ -1,5 +1,6 @@
 """The compiled step: named phases of Algorithm 2 over the whole batch, each run's vehicles driven
-by their own driver (CEGT, EGT, IDM/MOBIL compiled; any other driver decided from outside).
+by their own driver (CEGT, EGT, IDM/MOBIL, Nash, Stackelberg compiled; any other driver decided
+from outside).
 
 `simulate.step` composes numpy functions and the policy's `decide`; each of its few hundred calls
 costs microseconds of dispatch, which at a few vehicles per run is most of the step. Here the same
@@ -34,9 +35,9 @@ What depends on the draws alone is made for a block of steps beforehand: the nor
 (kernels.normal_grid) and the imitation thresholds on A_causal (causal.imitation_threshold, the
 form of eq. 17 both paths decide with); the recorded P_imitation (numpy's tanh) is made
 afterwards. Used when the kernels are on, the motion is the engine's own (not SUMO's), the causal
-window never wraps within the run and no reading switch is set (`supports`); everything else, and
-Nash and Stackelberg until their compiled deciders are wired (codes NASH, STACKELBERG), takes
-`simulate.step`.
+window never wraps within the run and no reading switch is set (`supports`); everything else
+takes `simulate.step`. Nash and Stackelberg decide through their per-run deciders
+(policies/nash.py, stackelberg.py: `_play`), the same functions their numpy `decide` loops over.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ from .policies.egt import EGT
 from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
 from .policies.mixed import Mixed
+from .policies import nash, stackelberg
 from .policies.nash import Nash
 from .policies.stackelberg import Stackelberg
 from .random import Draws, Purpose
@@ -106,13 +108,14 @@ class Drive(IntEnum):
     EGT = 1
     IDM = 2  # IDM speeds and MOBIL's lane-change starts
     OUTSIDE = 3  # any other driver: decided in Python between the two halves of a step
-    NASH = 4  # reserved for the compiled deciders of policies/nash.py (not wired: numpy step)
-    STACKELBERG = 5  # reserved for policies/stackelberg.py (not wired: numpy step)
+    NASH = 4  # the per-run decider of policies/nash.py
+    STACKELBERG = 5  # the per-run decider of policies/stackelberg.py
 
 
 _CEGT, _EGT, _IDM, _OUTSIDE = int(Drive.CEGT), int(Drive.EGT), int(Drive.IDM), int(Drive.OUTSIDE)
-_BUILT_IN = {CEGT: Drive.CEGT, EGT: Drive.EGT, IDMMobil: Drive.IDM}
-_NOT_YET = (Nash, Stackelberg)  # built-ins the compiled step cannot run yet
+_NASH, _STACKELBERG = int(Drive.NASH), int(Drive.STACKELBERG)
+_BUILT_IN = {CEGT: Drive.CEGT, EGT: Drive.EGT, IDMMobil: Drive.IDM, Nash: Drive.NASH,
+             Stackelberg: Drive.STACKELBERG}
 
 
 def drive_of(policy) -> Drive | None:
@@ -120,7 +123,7 @@ def drive_of(policy) -> Drive | None:
     built_in = _BUILT_IN.get(type(policy))
     if built_in is not None:
         return built_in
-    return None if isinstance(policy, (*_NOT_YET, Mixed)) else Drive.OUTSIDE
+    return None if isinstance(policy, Mixed) else Drive.OUTSIDE
 
 
 def _drivers(policy) -> tuple:
@@ -250,6 +253,72 @@ class Work(NamedTuple):
     score: np.ndarray  # (trials,)
     stack: np.ndarray  # numpy's pairwise summation (kernels.pairwise_scratch)
     values: np.ndarray
+
+
+class Games(NamedTuple):
+    """What the game drivers' per-run deciders (policies/nash.py, stackelberg.py) need.
+
+    As `Nash.decide` and `Stackelberg.decide` do on the numpy step, a batch with a vehicle of a
+    game driver has that game decided for every run, all vehicles playing (`everyone`), and each
+    vehicle of the driver takes its own result; the per-run diagnostics are recorded for every
+    run, as theirs are.
+    """
+
+    nash: bool  # a vehicle of the batch is Nash's
+    stackelberg: bool
+    nash_k: tuple  # nash.NashConstants
+    nash_work: tuple  # nash.scratch(n, K)
+    stackelberg_k: tuple  # stackelberg.StackelbergConstants
+    stackelberg_work: tuple  # stackelberg.scratch(n, K, L)
+    style: np.ndarray  # (runs,) the run's style error (state.run_style)
+    everyone: np.ndarray  # bool (vehicles,), all True
+    target: np.ndarray  # (vehicles,) one run's game decision ...
+    kind: np.ndarray  # ... and its kinds
+
+
+def games(config: Config, codes: np.ndarray, seed: int, runs: np.ndarray) -> Games:
+    """The game deciders' constants and scratch for a batch of driver codes (`Games`)."""
+    n = codes.shape[1]
+    nk, sk = nash.constants(config), stackelberg.constants(config)
+    with_nash, with_stackelberg = bool((codes == _NASH).any()), bool((codes == _STACKELBERG).any())
+    return Games(
+        nash=with_nash, stackelberg=with_stackelberg, nash_k=nk,
+        nash_work=nash.scratch(n if with_nash else 1, nk.offsets.size), stackelberg_k=sk,
+        stackelberg_work=stackelberg.scratch(n if with_stackelberg else 1, sk.offsets.size,
+                                             sk.shifts.size),
+        style=np.ascontiguousarray(run_style(config, seed, runs), dtype=np.float64),
+        everyone=np.ones(n, dtype=np.bool_), target=np.empty(n),
+        kind=np.empty(n, dtype=np.int64))
+
+
+def _play_py(w, k, g, b, game, diag):
+    """Run b's decision by the game driver `game` (Drive.NASH or STACKELBERG), every vehicle a
+    player, into g.target and g.kind; its per-run diagnostics into diag."""
+    x, v, ln, tgt = k.x_new[b], w.v[b], k.ln[b], w.target[b]
+    ldr, flw, gap, gap_b, coop = k.ldr[b], k.flw[b], k.gap[b], k.gap_b[b], k.coop[b]
+    if game == _NASH:
+        nash.decide_run(v, x, ln, tgt, ldr, flw, gap, gap_b, coop, g.style[b], g.everyone,
+                        g.nash_k, g.nash_work, g.target, g.kind, diag)
+    else:
+        stackelberg.decide_run(v, x, ln, tgt, ldr, flw, gap, gap_b, coop, g.style[b],
+                               g.everyone, g.stackelberg_k, g.stackelberg_work, g.target, g.kind,
+                               diag)
+
+
+_play = _jit(_play_py, _nrt=False)
+
+
+def _take_game_py(k, g, codes, b, game):
+    """The vehicles of run b driven by `game` take its decision (no A_causal, no P_imitation,
+    the gap-acceptance rule for their lane changes, as on the numpy step)."""
+    for i in range(codes.shape[1]):
+        if codes[b, i] == game:
+            k.target_speed[b, i], k.kind[b, i] = g.target[i], g.kind[i]
+            k.p_imit[b, i] = np.nan
+            k.own_lc[b, i] = False
+
+
+_take_game = _jit(_take_game_py, _nrt=False)
 
 
 def work(b: int, n: int, n_lanes: int, n_trials: int) -> Work:
@@ -405,7 +474,7 @@ _neighbours = _jit(_neighbours_py, _nrt=False)
 
 
 def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imitation_noise,
-               offsets, idm_c, mobil_c):
+               offsets, idm_c, mobil_c, g, nash_diag, stackelberg_diag):
     """3. Every vehicle's cooperation draw (eq. 13-15) and the decisions of the built-in drivers.
 
     CEGT (Algorithm 1): A_causal = cm N + C_bar(t - 1) (eq. 16), N from `causal_noise`, imitation
@@ -413,7 +482,9 @@ def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imita
     R < P_imitation. Imitators take the best-rewarded vehicle in the vicinity plus
     `imitation_noise` (eq. 21), the others the best trial speed (eq. 23-25). IDM (constants
     idm_c, mobil_c): v + a dt (policies.idm._acceleration) and MOBIL's lane-change requests
-    (policies.idm._mobil_terms). Vehicles of outside drivers are left to them.
+    (policies.idm._mobil_terms). Nash and Stackelberg (`g`, Games): their per-run deciders, the
+    diagnostics of run b into nash_diag[b], stackelberg_diag[b]. Vehicles of outside drivers are
+    left to them.
     """
     b_runs, n = w.x.shape
     nf = float(n)
@@ -437,6 +508,8 @@ def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imita
             elif code == _IDM:
                 k.a_c[b, i] = 0.0
                 any_idm = True
+            elif code == _NASH or code == _STACKELBERG:
+                k.a_c[b, i] = 0.0
             k.imitates[b, i] = imitates
             any_imitating = any_imitating or imitates
         v, ldr, gap = w.v[b], k.ldr[b], k.gap[b]
@@ -448,9 +521,15 @@ def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imita
             for i in range(n):
                 vl = v[ldr[i]] if ldr[i] >= 0 else 0.0
                 k.a_idm[b, i] = _idm_acceleration(v[i], gap[i], vl, idm_c)
+        if g.nash:
+            _play(w, k, g, b, _NASH, nash_diag[b])
+            _take_game(k, g, codes, b, _NASH)
+        if g.stackelberg:
+            _play(w, k, g, b, _STACKELBERG, stackelberg_diag[b])
+            _take_game(k, g, codes, b, _STACKELBERG)
         for i in range(n):
             code = codes[b, i]
-            if code == _OUTSIDE:
+            if code == _OUTSIDE or code == _NASH or code == _STACKELBERG:
                 continue
             if code == _IDM:
                 k.target_speed[b, i] = v[i] + k.a_idm[b, i] * P.dt
@@ -712,18 +791,19 @@ _record = _jit(_record_py, _nrt=False)
 def _steps_py(P, w, k, codes, heads, runs, first, keys, causal_noise, threshold,
               imitation_noise, offsets, path, idm_c, mobil_c, out_f, out_i, out_r, slots, at,
               ttc_threshold, v_sum, min_ttc, min_gap, below, any_below, imitation, evolutionary,
-              events_vehicle):
+              events_vehicle, g, nash_diag, stackelberg_diag):
     """Steps first + 1 .. first + len(slots) of a batch without outside drivers: each written to
-    out_f[slots[j]], out_i[slots[j]] and out_r[j], and added to the summaries' totals
-    (metrics.Totals); returns the contact keys. `at` holds the positions of v, ttc, gap (floats)
-    and kind, events (ints) in the fields."""
+    out_f[slots[j]], out_i[slots[j]] and out_r[j] (the game drivers' diagnostics to
+    nash_diag[j], stackelberg_diag[j]), and added to the summaries' totals (metrics.Totals);
+    returns the contact keys. `at` holds the positions of v, ttc, gap (floats) and kind, events
+    (ints) in the fields."""
     for j in range(slots.size):
         f, fi = out_f[slots[j]], out_i[slots[j]]
         step = first + j
         _move(P, w, k, path, f)
         _neighbours(P, w, k)
         _decide(P, w, k, codes, heads, runs, step, causal_noise[j], threshold[j],
-                imitation_noise[j], offsets, idm_c, mobil_c)
+                imitation_noise[j], offsets, idm_c, mobil_c, g, nash_diag[j], stackelberg_diag[j])
         keys = _speeds_and_collisions(P, w, k, f, fi, keys)
         _reward_and_causal(P, w, k, f, out_r[j], step)
         _lane_change_starts(P, w, k, heads, runs, step)
@@ -737,12 +817,13 @@ _steps = _jit(_steps_py)
 
 
 def _until_decision_py(P, w, k, codes, heads, runs, step, causal_noise, threshold,
-                       imitation_noise, offsets, path, idm_c, mobil_c, f):
+                       imitation_noise, offsets, path, idm_c, mobil_c, f, g, nash_diag,
+                       stackelberg_diag):
     """The first half of a step with outside drivers: phases 1-3 and their observation."""
     _move(P, w, k, path, f)
     _neighbours(P, w, k)
     _decide(P, w, k, codes, heads, runs, step, causal_noise, threshold, imitation_noise, offsets,
-            idm_c, mobil_c)
+            idm_c, mobil_c, g, nash_diag, stackelberg_diag)
     _observe(w, k)
 
 
@@ -815,6 +896,7 @@ class Loop:
             c_high=copy(state.c_high, dtype=float),
             total_sum=copy(state.total_reward_sum, dtype=float))
         self.work = work(b, n, int(config.road.n_lanes), self.offsets.size)
+        self.games = games(config, self.codes, seed, runs)
         self.keys = np.zeros(0, dtype=np.int64)
         self.step_index = state.step
         self.draws = None
@@ -872,16 +954,38 @@ class Loop:
         steps, causal_noise, threshold, imitation_noise = self._draws(count)
         slots = recorder.reserve(steps)
         rows = np.empty((count, len(ROW_FIELDS), b))
+        nash_diag, stackelberg_diag = self._game_rows(count)
         t = recorder.totals
         self.keys = _steps(self.params, self.world, self.work, self.codes, self.heads, self.runs,
                            self.step_index, self.keys, causal_noise, threshold, imitation_noise,
                            self.offsets, self.path, *self.idm_constants, recorder.floats,
                            recorder.ints, rows, slots, recorder.positions,
                            float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
-                           t.any_below, t.imitation, t.evolutionary, t.events_vehicle)
+                           t.any_below, t.imitation, t.evolutionary, t.events_vehicle,
+                           self.games, nash_diag, stackelberg_diag)
         self.step_index += count
         self._p_imitation(recorder, slots)
-        recorder.commit(steps, slots, dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True)))
+        row = dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True))
+        row.update(self._game_diagnostics(nash_diag, stackelberg_diag))
+        recorder.commit(steps, slots, row)
+
+    def _game_rows(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """The per-run diagnostics the game deciders write for `count` steps, (count, runs, k)."""
+        b = self.world.x.shape[0]
+        return (np.full((count, b, len(nash.DIAGNOSTICS)), np.nan),
+                np.full((count, b, len(stackelberg.DIAGNOSTICS)), np.nan))
+
+    def _game_diagnostics(self, nash_diag: np.ndarray,
+                          stackelberg_diag: np.ndarray) -> dict[str, np.ndarray]:
+        """The step-table columns of the game drivers in the batch, (count, runs) each, named as
+        their decide names them."""
+        out = {}
+        for played, names, diag in ((self.games.nash, nash.DIAGNOSTICS, nash_diag),
+                                    (self.games.stackelberg, stackelberg.DIAGNOSTICS,
+                                     stackelberg_diag)):
+            if played:
+                out.update({name: diag[:, :, j] for j, name in enumerate(names)})
+        return out
 
     def _p_imitation(self, recorder, slots: np.ndarray) -> None:
         """P_imitation of the CEGT vehicles in the kept steps (eq. 17), from their A_causal."""
@@ -909,12 +1013,15 @@ class Loop:
         slots = recorder.reserve(steps)
         f, fi = recorder.floats[slots[0]], recorder.ints[slots[0]]
         step = self.step_index
+        nash_diag, stackelberg_diag = self._game_rows(1)
         _until_decision(self.params, w, k, self.codes, self.heads, self.runs, step,
                         causal_noise[0], threshold[0], imitation_noise[0], self.offsets,
-                        self.path, *self.idm_constants, f)
+                        self.path, *self.idm_constants, f, self.games, nash_diag[0],
+                        stackelberg_diag[0])
         obs = Observation(y=_read_only(f[F_Y]), style=self.style, influence=None, **self.views)
         draws = Draws(self.seed, self.runs, n, step + 1)
-        diagnostics: dict[str, np.ndarray] = {}
+        diagnostics = {key: value[0] for key, value in
+                       self._game_diagnostics(nash_diag, stackelberg_diag).items()}
         for name, policy, mask in self.outside:
             d = complete(policy.decide(obs, draws), (b, n))
             _put(k.target_speed, d.target_speed, mask)
