@@ -102,10 +102,11 @@ def test_outside_drivers_on_the_compiled_phases_are_the_numpy_steps(monkeypatch,
 
 class LaneChanger:
     """An outside driver with its own lane changes, A_causal, P_imitation and a diagnostic; it
-    counts its calls and whether its observation could be written to."""
+    counts its calls, and with `scribble` writes over its observation once it has decided (which
+    must not reach the compiled engine: its observation is a copy)."""
 
     name = "lane_changer"
-    calls, writeable = 0, set()
+    calls, writeable, scribble = 0, set(), False
 
     def __init__(self, config):
         self.config = config
@@ -114,9 +115,13 @@ class LaneChanger:
         LaneChanger.calls += 1
         LaneChanger.writeable.add(obs.x.flags.writeable or obs.gap.flags.writeable)
         ahead = np.isfinite(obs.gap)
-        return Decision(target_speed=obs.v + np.where(ahead, -0.5, 0.3) + obs.cooperation,
-                        a_causal=0.01 * obs.v, p_imitation=0.25,
-                        lane_change=obs.gap < 30.0, diagnostics={"mine": obs.v.mean(axis=1)})
+        decision = Decision(target_speed=obs.v + np.where(ahead, -0.5, 0.3) + obs.cooperation,
+                            a_causal=0.01 * obs.v, p_imitation=0.25,
+                            lane_change=obs.gap < 30.0, diagnostics={"mine": obs.v.mean(axis=1)})
+        if LaneChanger.scribble:
+            for name in ("x", "v", "gap", "leader", "lane", "previous_reward"):
+                getattr(obs, name)[...] = -1
+        return decision
 
 
 @pytest.mark.parametrize("overrides", [[], ['drivers.assign=["2-3=cegt"]']])
@@ -126,9 +131,15 @@ def test_own_lane_changes_and_diagnostics_of_outside_drivers(monkeypatch, overri
     LaneChanger.calls, LaneChanger.writeable = 0, set()
     compiled = batch("case2", name, overrides, "fused", monkeypatch, duration=3.0)
     assert LaneChanger.calls == 30  # once a step for the whole batch
-    assert LaneChanger.writeable == {False}  # views of the engine's arrays, read-only
+    assert LaneChanger.writeable == {True}  # copies: the driver's own to keep or change
     assert_identical(compiled, batch("case2", name, overrides, "numpy", monkeypatch,
                                      duration=3.0))
+    LaneChanger.scribble = True
+    try:
+        scribbled = batch("case2", name, overrides, "fused", monkeypatch, duration=3.0)
+    finally:
+        LaneChanger.scribble = False
+    assert_identical(compiled, scribbled)
     assert "mine" in compiled.steps and compiled.trajectories["lane_changes"].max() > 0
 
 

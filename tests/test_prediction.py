@@ -24,6 +24,7 @@ from cegt.policies import predict
 from cegt.policies.base import Observation, trial_offsets
 from cegt.policies.registry import build
 from cegt.rewards import look_ahead, speed_ratio, trial_terms
+from cegt.simulate import simulate_batch
 
 from .conftest import with_
 
@@ -229,14 +230,28 @@ def test_simulate_observe_fills_the_leader_fields():
     assert np.array_equal(obs.v_leader_of_leader[:, 2:], obs.v[:, :-2])
 
 
-def test_the_compiled_step_falls_back_when_the_prediction_is_set():
-    base = cegt.preset("case1")
-    assert fused.supports(base, build("cegt", base), None) or not kernels.enabled()
-    for key, value in (("model", CA), ("steps", 2)):
-        config = apply_overrides(base, [f"prediction.{key}={value}"])
-        assert readings_set(config) == [f"prediction.{key}"]
+def test_the_compiled_step_runs_the_prediction_as_the_numpy_step_does(monkeypatch):
+    base = apply_overrides(cegt.preset("case1"), ["dynamics.duration=3", "run.runs=4"])
+    speeds = {}
+    for overrides in ([f"prediction.model={CA}", "prediction.steps=10"],
+                      ["prediction.model=idm", "prediction.steps=3", "collision.d_safe=9"],
+                      ["prediction.steps=4"]):
+        config = apply_overrides(base, overrides)
+        assert readings_set(config) == []
         for name in ("cegt", "egt"):
-            assert not fused.supports(config, build(name, config), None)
+            policy = build(name, config)
+            assert fused.supports(config, policy, None) or not kernels.enabled()
+            compiled = simulate_batch(config, policy, 0, np.arange(4))
+            with monkeypatch.context() as m:
+                m.setattr(fused, "supports", lambda *a: False)
+                numpy_step = simulate_batch(config, policy, 0, np.arange(4))
+            for field in ("x", "v", "kind", "reward"):
+                np.testing.assert_array_equal(compiled.trajectories[field],
+                                              numpy_step.trajectories[field], err_msg=field)
+            speeds[overrides[0], name] = compiled.trajectories["v"]
+    # The prediction changes what is chosen (the test would pass on a switch ignored by both).
+    plain = simulate_batch(base, build("cegt", base), 0, np.arange(4)).trajectories["v"]
+    assert not np.array_equal(plain, speeds[f"prediction.model={CA}", "cegt"])
 
 
 @pytest.mark.parametrize(("data", "fragment"), [

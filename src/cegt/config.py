@@ -30,12 +30,11 @@ class ConfigError(ValueError):
 
 
 def _f(default, unit: str = "", *, gt=None, ge=None, le=None, lt=None, allow_inf=False,
-       choices=None, doc: str = "", reading: bool = False, numpy_only: bool = False):
+       choices=None, doc: str = "", reading: bool = False):
     """A field with its unit, its allowed range and a one-line meaning (shown by `cegt config`);
-    `reading`: a reading switch of docs/model.md (Readings), which only the numpy step follows;
-    `numpy_only`: an extension (docs/model.md, Extensions) that only the numpy step follows yet."""
+    `reading`: a reading switch of docs/model.md (Readings), which only the numpy step follows."""
     meta = dict(unit=unit, gt=gt, ge=ge, le=le, lt=lt, allow_inf=allow_inf, choices=choices, doc=doc,
-                reading=reading, numpy_only=numpy_only)
+                reading=reading)
     return field(default=default, metadata=meta)
 
 
@@ -204,12 +203,10 @@ class Prediction:
     model: str = _f("constant_velocity", choices=PREDICTION_MODELS,
                     doc="the leader over the look-ahead: constant_velocity (holds its speed: the "
                         "paper), constant_acceleration (keeps its last applied acceleration), "
-                        "idm (follows IDM, config.idm, behind its own leader at constant speed)",
-                    numpy_only=True)
+                        "idm (follows IDM, config.idm, behind its own leader at constant speed)")
     steps: int = _f(1, "steps", ge=1, le=1000,
                     doc="H, sub-steps of the look-ahead h (each h / H s; with h = 1 s and dt = "
-                        "0.1 s, H = 10 steps of dt); the scored gap is the least at their ends",
-                    numpy_only=True)
+                        "0.1 s, H = 10 steps of dt); the scored gap is the least at their ends")
 
 
 @dataclass(frozen=True)
@@ -280,12 +277,11 @@ SECTIONS: dict[str, type] = {f.name: _SECTION_TYPES[f.name] for f in fields(Conf
 
 
 def readings_set(config: Config) -> list[str]:
-    """The fields only the numpy step follows, set away from their defaults, as keys: the reading
-    switches (marked `reading`) and the extensions not compiled yet (marked `numpy_only`: the
-    `prediction` section). fused.supports falls back to the numpy step when this is not empty."""
+    """The reading switches (fields marked `reading`) set away from their defaults, as keys: only
+    the numpy step follows them (fused.supports falls back to it when this is not empty)."""
     defaults = Config()
     return [f"{name}.{f.name}" for name in SECTIONS for f in fields(SECTIONS[name])
-            if (f.metadata["reading"] or f.metadata["numpy_only"])
+            if f.metadata["reading"]
             and getattr(getattr(config, name), f.name) != getattr(getattr(defaults, name), f.name)]
 
 

@@ -29,7 +29,7 @@ Which driver decides a vehicle is its code in a (runs, vehicles) array (`Drive`)
 all, or a `policies.mixed.Mixed` of several. Without outside drivers a block of up to BLOCK steps
 is one compiled call (`_steps`); with some, every step is two compiled calls (`_until_decision`,
 `_after_decision`) around one `decide` call per outside driver on the whole batch, whose
-observation is a set of read-only views of the working arrays (valid during the call).
+observation is a set of copies of the working arrays (a driver may keep or change them).
 
 What depends on the draws alone is made for a block of steps beforehand: the normal draws
 (kernels.normal_grid) and the imitation thresholds on A_causal (causal.imitation_threshold, the
@@ -57,7 +57,7 @@ from .policies.egt import EGT
 from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
 from .policies.mixed import Mixed
-from .policies import nash, stackelberg
+from .policies import nash, predict, stackelberg
 from .policies.nash import Nash
 from .policies.stackelberg import Stackelberg
 from .random import Draws, Purpose
@@ -198,6 +198,7 @@ class World(NamedTuple):
 
     x: np.ndarray
     v: np.ndarray
+    a: np.ndarray  # m/s^2, the acceleration applied in the last step (the prediction's a_l)
     lane: np.ndarray
     target: np.ndarray
     desired: np.ndarray
@@ -224,6 +225,9 @@ class Work(NamedTuple):
     gap: np.ndarray  # m
     gap_b: np.ndarray  # m, to the follower
     v_ldr: np.ndarray  # m/s, leader's speed (0 for none): for outside drivers only
+    a_ldr: np.ndarray  # m/s^2, leader's last acceleration (0 for none): outside drivers only
+    gap_ldr: np.ndarray  # m, the leader's own gap (inf for none): outside drivers only
+    v_ldr2: np.ndarray  # m/s, the leader's leader's speed (0 for none): outside drivers only
     by_s: np.ndarray  # vehicles in road order
     e_veh: np.ndarray  # (runs, 2 vehicles): the (vehicle, lane) entries ...
     e_lane: np.ndarray
@@ -256,7 +260,8 @@ class Work(NamedTuple):
 
 
 class Games(NamedTuple):
-    """What the game drivers' per-run deciders (policies/nash.py, stackelberg.py) need.
+    """What the game drivers' per-run deciders (policies/nash.py, stackelberg.py) need, and the
+    prediction of CEGT's and EGT's trial scoring (policies/predict.py, docs/model.md E1).
 
     As `Nash.decide` and `Stackelberg.decide` do on the numpy step, a batch with a vehicle of a
     game driver has that game decided for every run, all vehicles playing (`everyone`), and each
@@ -274,6 +279,9 @@ class Games(NamedTuple):
     everyone: np.ndarray  # bool (vehicles,), all True
     target: np.ndarray  # (vehicles,) one run's game decision ...
     kind: np.ndarray  # ... and its kinds
+    predicts: bool  # CEGT and EGT score trials under a prediction of the leader (not the paper's)
+    prediction: tuple  # predict.PredictionConstants
+    means: np.ndarray  # (H,) the leader's predicted mean speeds (predict._leader_means)
 
 
 def games(config: Config, codes: np.ndarray, seed: int, runs: np.ndarray) -> Games:
@@ -288,7 +296,9 @@ def games(config: Config, codes: np.ndarray, seed: int, runs: np.ndarray) -> Gam
                                              sk.shifts.size),
         style=np.ascontiguousarray(run_style(config, seed, runs), dtype=np.float64),
         everyone=np.ones(n, dtype=np.bool_), target=np.empty(n),
-        kind=np.empty(n, dtype=np.int64))
+        kind=np.empty(n, dtype=np.int64), predicts=not predict.is_default(config),
+        prediction=predict.prediction_constants(config),
+        means=np.empty(int(config.prediction.steps)))
 
 
 def _play_py(w, k, g, b, game, diag):
@@ -306,6 +316,22 @@ def _play_py(w, k, g, b, game, diag):
 
 
 _play = _jit(_play_py, _nrt=False)
+
+
+def _predict_leader_py(w, k, g, b, i, idm_c):
+    """g.means = the predicted mean speeds of vehicle i's leader (predict._leader_means), from
+    what simulate.observe gives the numpy scoring: the leader's speed and last acceleration (0
+    without a leader), its own gap (inf without) and its leader's speed (0 without)."""
+    j = k.ldr[b, i]
+    v_l = w.v[b, j] if j >= 0 else 0.0
+    a_l = w.a[b, j] if j >= 0 else 0.0
+    s = k.gap[b, j] if j >= 0 else np.inf
+    jj = k.ldr[b, j] if j >= 0 else -1
+    w_l = w.v[b, jj] if jj >= 0 else 0.0
+    predict._leader_means(v_l, a_l, s, w_l, g.prediction, idm_c, g.means)
+
+
+_predict_leader = _jit(_predict_leader_py, _nrt=False)
 
 
 def _take_game_py(k, g, codes, b, game):
@@ -328,7 +354,7 @@ def work(b: int, n: int, n_lanes: int, n_trials: int) -> Work:
     stack, values = kernels.pairwise_scratch()
     return Work(
         x_new=f(b, n), s=f(b, n), ln=i(b, n), ldr=i(b, n), flw=i(b, n), gap=f(b, n),
-        gap_b=f(b, n), v_ldr=f(b, n), by_s=i(b, n), e_veh=i(b, 2 * n), e_lane=i(b, 2 * n),
+        gap_b=f(b, n), v_ldr=f(b, n), a_ldr=f(b, n), gap_ldr=f(b, n), v_ldr2=f(b, n), by_s=i(b, n), e_veh=i(b, 2 * n), e_lane=i(b, 2 * n),
         e_x=f(b, 2 * n), order=i(b, 2 * n), count=i(b), coop=f(b, n), a_c=np.zeros((b, n)),
         imitates=flag(b, n), best_j=i(b, n), target_speed=f(b, n), kind=i(b, n),
         p_imit=f(b, n), own_lc=flag(b, n), lc_request=flag(b, n), a_idm=f(b, n), v_new=f(b, n),
@@ -545,6 +571,13 @@ def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imita
             if k.imitates[b, i]:
                 k.target_speed[b, i] = v[k.best_j[b, i]] + P.sigma * imitation_noise[b, i]
                 k.kind[b, i] = IMITATION
+            elif g.predicts:
+                _predict_leader(w, k, g, b, i, idm_c)
+                k.target_speed[b, i] = predict._best_trial_ahead(
+                    v[i], gap[i], g.means, v_sum - v[i], k.coop[b, i] + k.a_c[b, i], offsets, nf,
+                    g.prediction.horizon, g.prediction.steps, P.safety_base, P.efficiency_base,
+                    P.penalty, P.d_safe, P.length, P.v_min, P.v_max, k.score)
+                k.kind[b, i] = MUTATION
             else:
                 vl = v[ldr[i]] if ldr[i] >= 0 else 0.0
                 k.target_speed[b, i] = _best_trial(
@@ -560,12 +593,18 @@ _decide = _jit(_decide_py, _nrt=False)
 
 
 def _observe_py(w, k):
-    """The leader's speed of every vehicle (0 for none), for the observation of outside drivers."""
+    """What the observation of outside drivers adds about each vehicle's leader, as
+    simulate.observe: its speed and last acceleration (0 for none), its own gap (inf for none)
+    and its leader's speed (0 for none)."""
     b_runs, n = w.x.shape
     for b in range(b_runs):
         for i in range(n):
             j = k.ldr[b, i]
             k.v_ldr[b, i] = w.v[b, j] if j >= 0 else 0.0
+            k.a_ldr[b, i] = w.a[b, j] if j >= 0 else 0.0
+            k.gap_ldr[b, i] = k.gap[b, j] if j >= 0 else np.inf
+            jj = k.ldr[b, j] if j >= 0 else -1
+            k.v_ldr2[b, i] = w.v[b, jj] if jj >= 0 else 0.0
 
 
 _observe = _jit(_observe_py, _nrt=False)
@@ -765,6 +804,7 @@ def _record_py(P, w, k, f, fi):
             xn, vn, rw = k.x_new[b, i], k.v_new[b, i], k.rw[b, i]
             f[F_X, b, i], f[F_V, b, i] = xn, vn
             f[F_A, b, i] = (vn - w.v[b, i]) / P.dt
+            w.a[b, i] = f[F_A, b, i]
             f[F_REWARD, b, i] = rw
             f[F_A_CAUSAL, b, i] = k.a_c[b, i]
             w.cum_reward[b, i] = w.cum_reward[b, i] + rw
@@ -849,12 +889,6 @@ _after_decision = _jit(_after_decision_py)
 # ---------------------------------------------------------------- the batch
 
 
-def _read_only(a: np.ndarray) -> np.ndarray:
-    view = a.view()
-    view.flags.writeable = False
-    return view
-
-
 def _put(target: np.ndarray, value, mask: np.ndarray | None) -> None:
     """target = value, where mask (None: everywhere)."""
     np.copyto(target, value, where=True if mask is None else mask)
@@ -886,7 +920,7 @@ class Loop:
         copy = np.array
         self.world = World(
             x=copy(state.x, dtype=float), v=copy(state.v, dtype=float),
-            lane=copy(state.lane, dtype=np.int64), target=copy(state.target_lane, dtype=np.int64),
+            a=copy(state.a, dtype=float), lane=copy(state.lane, dtype=np.int64), target=copy(state.target_lane, dtype=np.int64),
             desired=copy(state.desired_lane, dtype=np.int64),
             elapsed=copy(state.lc_elapsed, dtype=float),
             lane_changes=copy(state.lane_changes, dtype=np.int64),
@@ -903,10 +937,11 @@ class Loop:
         if self.outside:
             self.style = run_style(config, seed, runs)
             w, k = self.world, self.work
-            self.views = {name: _read_only(a) for name, a in dict(
+            self.seen = dict(
                 x=k.x_new, v=w.v, lane=k.ln, target_lane=w.target, desired_lane=w.desired,
                 leader=k.ldr, follower=k.flw, gap=k.gap, gap_behind=k.gap_b, v_leader=k.v_ldr,
-                previous_reward=w.reward, c_bar=w.c_bar, cooperation=k.coop).items()}
+                previous_reward=w.reward, c_bar=w.c_bar, cooperation=k.coop, a_leader=k.a_ldr,
+                gap_of_leader=k.gap_ldr, v_leader_of_leader=k.v_ldr2)
 
     @staticmethod
     def _plan(policy, shape):
@@ -1006,7 +1041,7 @@ class Loop:
 
     def _step_outside(self, recorder) -> None:
         """One step with outside drivers: phases 1-3 compiled, one decide call per outside driver
-        on the whole batch (its Observation: read-only views), phases 4-7 compiled."""
+        on the whole batch (its Observation: copies of the working arrays), phases 4-7 compiled."""
         c, w, k = self.config, self.world, self.work
         b, n = w.x.shape
         steps, causal_noise, threshold, imitation_noise = self._draws(1)
@@ -1018,7 +1053,9 @@ class Loop:
                         causal_noise[0], threshold[0], imitation_noise[0], self.offsets,
                         self.path, *self.idm_constants, f, self.games, nash_diag[0],
                         stackelberg_diag[0])
-        obs = Observation(y=_read_only(f[F_Y]), style=self.style, influence=None, **self.views)
+        # Copies, as the numpy step hands out: a driver may keep or write its observation.
+        obs = Observation(y=f[F_Y].copy(), style=self.style.copy(), influence=None,
+                          **{name: a.copy() for name, a in self.seen.items()})
         draws = Draws(self.seed, self.runs, n, step + 1)
         diagnostics = {key: value[0] for key, value in
                        self._game_diagnostics(nash_diag, stackelberg_diag).items()}
