@@ -17,7 +17,8 @@ from typing import Any, get_type_hints
 
 import tomli_w
 
-POLICY_NAMES = ("cegt", "egt", "nash", "stackelberg", "idm")  # the built-in drivers
+POLICY_NAMES = ("cegt", "egt", "nash", "stackelberg", "idm", "scripted", "human")  # the built-ins
+PAPER_POLICIES = POLICY_NAMES[:5]  # the paper's five (its comparisons): scripted, human are extensions
 ENTRY_POINT_GROUP = "cegt.policies"  # where installed packages register their own drivers
 # A driver given as code: `package.module:Factory` (dotted identifiers on both sides).
 _CODE_NAME = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
@@ -222,6 +223,69 @@ class Drivers:
 
 
 @dataclass(frozen=True)
+class Scripted:
+    """The `scripted` driver's profile (docs/stress.md): every vehicle it drives follows it.
+
+    Which vehicles are scripted is `drivers.assign` (e.g. "1=scripted"); a cut-in's target lane is
+    `vehicles.lane_changers` / `vehicles.target_lanes`. Times count from t = 0.
+    """
+
+    profile: str = _f("constant", choices=("constant", "brake", "oscillate", "cut_in"),
+                      doc="constant: hold `speed`; brake: brake at `deceleration` from `start` to "
+                          "`low_speed`, hold it `hold` s, resume at `resume`; oscillate: `speed` "
+                          "+ `amplitude` sin(2 pi (t - start) / `period`) from `start`; cut_in: "
+                          "approach the gap ahead of AV `reference`, change lanes at `start`")
+    speed: float = _f(20.0, "m/s", ge=0, doc="cruise speed of the profile")
+    start: float = _f(3.0, "s", ge=0, doc="time the manoeuvre starts (brake, oscillation, cut-in)")
+    deceleration: float = _f(6.0, "m/s^2", gt=0,
+                             doc="brake: deceleration (dynamics.a_min must allow it)")
+    low_speed: float = _f(0.0, "m/s", ge=0, doc="brake: speed braked to (0: a stop)")
+    hold: float = _f(2.0, "s", ge=0, doc="brake: time held at low_speed before resuming")
+    resume: float = _f(1.5, "m/s^2", gt=0, doc="brake: acceleration back to `speed`")
+    amplitude: float = _f(3.0, "m/s", ge=0, doc="oscillate: speed amplitude")
+    period: float = _f(10.0, "s", gt=0, doc="oscillate: period")
+    reference: int = _f(1, "AV number", ge=1,
+                        doc="cut_in: the AV into whose gap ahead the scripted vehicle cuts")
+    time_gap: float = _f(1.0, "s", gt=0,
+                         doc="cut_in: bumper gap ahead of the reference AV at `start`, in s of "
+                             "the reference AV's speed")
+    relative_speed: float = _f(0.0, "m/s",
+                               doc="cut_in: own speed minus the reference AV's at `start` "
+                                   "(negative: slower, closing)")
+    approach: float = _f(0.5, "s", gt=0,
+                         doc="cut_in: time constant of the position control that brings the "
+                             "vehicle to its place before `start`")
+
+
+@dataclass(frozen=True)
+class Human:
+    """The `human` driver (docs/stress.md): IDM with per-vehicle parameters and Krauss dawdling,
+    MOBIL for lane changes; `[idm]` and `[mobil]` hold the means."""
+
+    spread: float = _f(0.1, "", ge=0, le=1,
+                       doc="relative spread of each vehicle's IDM parameters (v0, T, s0, a, b): "
+                           "mean * exp(spread * N(0, 1)), drawn from (seed, run, vehicle)")
+    dawdle: float = _f(0.5, "", ge=0, le=1,
+                       doc="Krauss's imperfection sigma: each step the target speed drops by "
+                           "sigma * a * dt * U(0, 1) (SUMO's default 0.5)")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Road features of the dynamic scenes (docs/stress.md); the defaults add none."""
+
+    closed_lane: int = _f(-1, "lane", ge=-1,
+                          doc="a lane that ends at `lane_end` (-1: none): the vehicles starting "
+                              "in it intend to leave it for the adjacent lane")
+    lane_end: float = _f(300.0, "m", ge=0,
+                         doc="where closed_lane ends: this far ahead of the front-most vehicle's "
+                             "position at t = 0 (so the scene scales with vehicles.n_vehicles)")
+    obstacle: int = _f(0, "AV number", ge=0,
+                       doc="AV placed standing at (lane_end, closed_lane) at t = 0, the lane's "
+                           "end (0: none); drive it with a scripted constant speed 0")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration: sections as in the TOML file."""
 
@@ -241,6 +305,9 @@ class Config:
     mobil: Mobil = field(default_factory=Mobil)
     run: Run = field(default_factory=Run)
     drivers: Drivers = field(default_factory=Drivers)
+    scripted: Scripted = field(default_factory=Scripted)
+    human: Human = field(default_factory=Human)
+    scene: Scene = field(default_factory=Scene)
 
     @property
     def n_steps(self) -> int:
@@ -405,7 +472,25 @@ def validate(config: Config) -> Config:
                           "(vehicles would overlap)")
     if road.periodic:
         _check_ring(config)
+    _check_scene(config)
     return config
+
+
+def _check_scene(config: Config) -> None:
+    scene, road, veh = config.scene, config.road, config.vehicles
+    if scene.closed_lane >= road.n_lanes or (scene.closed_lane >= 0 and road.n_lanes < 2):
+        raise ConfigError(f"scene.closed_lane = {scene.closed_lane}: must be -1 or a lane in "
+                          f"0..{road.n_lanes - 1} of a road with another lane to merge into "
+                          f"(road.n_lanes = {road.n_lanes})")
+    if scene.obstacle > veh.n_vehicles:
+        raise ConfigError(f"scene.obstacle = {scene.obstacle}: must be 0 or an AV number in "
+                          f"1..{veh.n_vehicles}")
+    if scene.obstacle and scene.closed_lane < 0:
+        raise ConfigError(f"scene.obstacle = {scene.obstacle}: needs scene.closed_lane (the lane "
+                          "whose end it marks)")
+    if config.scripted.reference > veh.n_vehicles:
+        raise ConfigError(f"scripted.reference = {config.scripted.reference}: must be an AV "
+                          f"number in 1..{veh.n_vehicles}")
 
 
 def driver_problem(name: str) -> str | None:

@@ -35,6 +35,12 @@ class Purpose(IntEnum):
     STYLE_ERROR = 8
     INIT_LANE = 9
     DRIVER = 10  # which vehicles the policy under test drives in a mix (drivers.share)
+    HUMAN_V0 = 11  # the human driver's own parameters, one draw per (run, vehicle) at step 0
+    HUMAN_T = 12
+    HUMAN_S0 = 13
+    HUMAN_A = 14
+    HUMAN_B = 15
+    HUMAN_DAWDLE = 16  # the human driver's dawdling, one draw per step
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
@@ -296,6 +302,11 @@ class Draws:
         self._per_run = np.ndim(step) > 0
         self._step = np.asarray(step, dtype=np.int64)[:, None] if self._per_run else step
         self._unsigned = bool(np.all(np.asarray(step) >= 0)) if self._per_run else step >= 0
+
+    @property
+    def runs(self) -> np.ndarray:
+        """(runs,) global run indices of the batch."""
+        return self._run[:, 0]
 
     def _compiled(self) -> bool:
         """Whether the compiled grids make this step's draws (they take unsigned coordinates)."""

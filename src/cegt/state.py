@@ -119,6 +119,9 @@ def initial_state(config: Config, seed: int, runs: np.ndarray) -> State:
     lanes, x, v = _placement(config, seed, runs)
     b, n = x.shape
     desired = lanes.copy()
+    scene = config.scene
+    if scene.closed_lane >= 0:
+        lanes, x, v, desired = _close_lane(config, lanes, x, v, desired)
     for av, target in zip(config.vehicles.lane_changers, config.vehicles.target_lanes, strict=True):
         desired[:, av - 1] = target
     zeros = np.zeros((b, n))
@@ -132,6 +135,22 @@ def initial_state(config: Config, seed: int, runs: np.ndarray) -> State:
         c_bar=np.zeros(b),
         c_low=np.zeros(b), c_high=np.zeros(b), contact_keys=np.zeros(0, dtype=np.int64),
         total_reward_sum=np.zeros(b))
+
+
+def _close_lane(config: Config, lanes, x, v, desired):
+    """A lane that ends (`[scene]`): its vehicles intend the adjacent lane (toward lane 1 from
+    lane 0, else toward lane 0), and the obstacle AV stands in it `lane_end` m ahead of the
+    front-most vehicle at t = 0."""
+    scene = config.scene
+    into = scene.closed_lane + 1 if scene.closed_lane == 0 else scene.closed_lane - 1
+    desired = np.where(lanes == scene.closed_lane, into, desired)
+    if scene.obstacle:
+        k = scene.obstacle - 1
+        lanes, x, v = lanes.copy(), x.copy(), v.copy()
+        end = x.max(axis=1) + scene.lane_end
+        lanes[:, k], x[:, k], v[:, k], desired[:, k] = scene.closed_lane, end, 0.0, \
+            scene.closed_lane
+    return lanes, x, v, desired
 
 
 def run_style(config: Config, seed: int, runs: np.ndarray) -> np.ndarray:
