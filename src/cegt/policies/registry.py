@@ -1,7 +1,8 @@
 """Which driver a name means, and how one is built (`build`; `make_policy` adds the mix).
 
 A driver is a factory `Factory(config) -> Policy` (docs/policies.md). A name is one of
-  - a built-in: the explicit table BUILTINS (cegt, egt, nash, stackelberg, idm);
+  - a built-in: the explicit table BUILTINS (cegt, egt, nash, stackelberg, idm, and the
+    extensions scripted and human of docs/stress.md);
   - `package.module:Factory`: the module is imported with importlib, Factory read from it (dots
     after the colon reach an attribute of an attribute);
   - an entry point of group `cegt.policies` that an installed package declares in its
@@ -25,14 +26,17 @@ from ..random import Draws
 from .base import Decision, DecisionKind, Observation, Policy, complete
 from .cegt import CEGT
 from .egt import EGT
+from .human import Human
 from .idm import IDMMobil
 from .nash import Nash
+from .scripted import Scripted
 from .stackelberg import Stackelberg
 
 Factory = Callable[[Config], Policy]
 
 BUILTINS: Mapping[str, Factory] = MappingProxyType({
-    "cegt": CEGT, "egt": EGT, "nash": Nash, "stackelberg": Stackelberg, "idm": IDMMobil})
+    "cegt": CEGT, "egt": EGT, "nash": Nash, "stackelberg": Stackelberg, "idm": IDMMobil,
+    "scripted": Scripted, "human": Human})
 assert tuple(BUILTINS) == POLICY_NAMES
 
 
