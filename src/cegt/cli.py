@@ -188,6 +188,29 @@ def _parser() -> argparse.ArgumentParser:
     de.add_argument("--out", required=True, help="output folder; rerun to resume")
     de.add_argument("--quiet", action="store_true", help="no progress output")
 
+    st = sub.add_parser("stress", help="safety benchmark: every dynamic scene x policy x "
+                        "parameter level on common random numbers (docs/stress.md)")
+    st.add_argument("--scenes", default=None,
+                    help="scenes, comma list (default all: case1, case2, cutin, braking, stopgo, "
+                         "lanedrop, highway-mix, ring-mix)")
+    st.add_argument("--policy", default=None,
+                    help="policies and variants, comma list (default cegt, egt, nash, "
+                         "stackelberg, idm, human and the predictive variants of this build)")
+    st.add_argument("--variant", action="append", default=[], metavar="NAME=POLICY,KEY=VALUE,...",
+                    help="a policy variant: a driver with overrides, e.g. "
+                         "'cegt-narrow=cegt,evolution.trial_range=1.0'; repeat for more")
+    st.add_argument("--runs", type=int, default=None, help="runs per cell (default 100)")
+    st.add_argument("--seed", type=int, default=0, help="seed (default 0), the same in every cell")
+    st.add_argument("--duration", type=float, default=None,
+                    help="simulated seconds (default: each scene's)")
+    st.add_argument("--quick", action="store_true",
+                    help="a fast check: fewer levels, 4 runs of 4 s per cell")
+    st.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    st.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="a Dask scheduler address, or 'local' (extra cegt[distributed])")
+    st.add_argument("--out", required=True, help="output folder; rerun to resume")
+    st.add_argument("--quiet", action="store_true", help="no progress bar")
+
     rp = sub.add_parser("report", help="rebuild figures, table and report of a `cegt paper` folder")
     rp.add_argument("folder", help="output folder of `cegt paper`")
     rp.add_argument("--beside", action="append", default=None, metavar="DIR",
@@ -443,6 +466,33 @@ def cmd_density(args) -> int:
     return 0
 
 
+def cmd_stress(args) -> int:
+    from .experiments.stress import make_study, run_study, write_outputs
+
+    _check_run_args(args)
+    study = make_study(args.scenes, args.policy, args.runs, args.seed, args.quick,
+                       args.duration, args.variant)
+    out = check_out_dir(args.out)
+    cells = len(study.experiments())
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cells, unit="cell", desc="cegt stress", file=sys.stderr)
+    start = time.perf_counter()
+    try:
+        runs = run_study(study, out, args.workers, args.scheduler,
+                         None if bar is None else lambda e, skipped: bar.update(1))
+    finally:
+        if bar is not None:
+            bar.close()
+    written = write_outputs(study, runs, out)
+    if not args.quiet:
+        print(f"cegt stress: {cells} cells in {time.perf_counter() - start:.1f} s; "
+              f"{out}/stress.html, {out}/stress.csv, {len(written)} figure file(s)")
+    return 0
+
+
 def cmd_readings(args) -> int:
     from .experiments.readings import make_study, run_study, write_outputs
 
@@ -537,11 +587,11 @@ def cmd_animate(args) -> int:
 COMMANDS = {"simulate": cmd_simulate, "sumo": cmd_sumo, "paper": cmd_paper, "report": cmd_report,
             "animate": cmd_animate, "bench": cmd_bench, "scenarios": cmd_scenarios,
             "config": cmd_config, "sensitivity": cmd_sensitivity, "calibrate": cmd_calibrate,
-            "density": cmd_density, "readings": cmd_readings}
+            "density": cmd_density, "readings": cmd_readings, "stress": cmd_stress}
 
 
 # Commands that save each finished piece as they go, and skip it when rerun.
-RESUMABLE = ("paper", "sensitivity", "calibrate", "density", "readings")
+RESUMABLE = ("paper", "sensitivity", "calibrate", "density", "readings", "stress")
 
 
 def main(argv: list[str] | None = None) -> int:

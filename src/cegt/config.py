@@ -280,6 +280,11 @@ class Scene:
     lane_end: float = _f(300.0, "m", ge=0,
                          doc="where closed_lane ends: this far ahead of the front-most vehicle's "
                              "position at t = 0 (so the scene scales with vehicles.n_vehicles)")
+    placed: int = _f(0, "AV number", ge=0,
+                     doc="AV that starts `offset` m ahead of AV `beside` (in its own lane) "
+                         "instead of where the placement puts it (0: none), e.g. a cut-in vehicle")
+    beside: int = _f(1, "AV number", ge=1, doc="the AV that `placed` is placed relative to")
+    offset: float = _f(0.0, "m", doc="how far ahead of AV `beside` AV `placed` starts (centres)")
     obstacle: int = _f(0, "AV number", ge=0,
                        doc="AV placed standing at (lane_end, closed_lane) at t = 0, the lane's "
                            "end (0: none); drive it with a scripted constant speed 0")
@@ -485,6 +490,12 @@ def _check_scene(config: Config) -> None:
     if scene.obstacle > veh.n_vehicles:
         raise ConfigError(f"scene.obstacle = {scene.obstacle}: must be 0 or an AV number in "
                           f"1..{veh.n_vehicles}")
+    for name in ("placed", "beside"):
+        if getattr(scene, name) > veh.n_vehicles:
+            raise ConfigError(f"scene.{name} = {getattr(scene, name)}: must be an AV number in "
+                              f"1..{veh.n_vehicles}")
+    if scene.placed and scene.placed == scene.beside:
+        raise ConfigError(f"scene.placed = {scene.placed}: must differ from scene.beside")
     if scene.obstacle and scene.closed_lane < 0:
         raise ConfigError(f"scene.obstacle = {scene.obstacle}: needs scene.closed_lane (the lane "
                           "whose end it marks)")

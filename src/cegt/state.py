@@ -120,6 +120,9 @@ def initial_state(config: Config, seed: int, runs: np.ndarray) -> State:
     b, n = x.shape
     desired = lanes.copy()
     scene = config.scene
+    if scene.placed:
+        x = x.copy()
+        x[:, scene.placed - 1] = x[:, scene.beside - 1] + scene.offset
     if scene.closed_lane >= 0:
         lanes, x, v, desired = _close_lane(config, lanes, x, v, desired)
     for av, target in zip(config.vehicles.lane_changers, config.vehicles.target_lanes, strict=True):

@@ -15,9 +15,11 @@ Profiles (t the time of the speed being set, v the current speed, dt the step):
              min(speed, v + resume dt)
   oscillate  speed before `start`, then max(0, speed + amplitude sin(2 pi (t - start) / period))
   cut_in     before `start`: steers to the place it must hold at `start` (bumper gap
-             time_gap * v_ref ahead of AV `reference`, at v_ref + relative_speed), as
-             v_ref + relative_speed + (x_goal - x) / approach; from `start` on it holds its speed
-             and changes toward its desired lane (vehicles.lane_changers / target_lanes)
+             time_gap * v_ref ahead of AV `reference`, at v_ref + relative_speed): with e =
+             x_goal - x, v_ref + relative_speed + sign(e) min(|e| / approach, sqrt(2 c |e|)),
+             c = min(a_max, -a_min) / 2, so that the approach never asks for more than half the
+             bounds of eq. 2 and does not overshoot; from `start` on it holds its speed and
+             changes toward its desired lane (vehicles.lane_changers / target_lanes)
 """
 
 from __future__ import annotations
@@ -57,7 +59,10 @@ def target_speed(config: Config, obs: Observation, t: np.ndarray) -> np.ndarray:
     speed = v_ref + s.relative_speed
     x_goal = (x_ref + config.vehicles.length + s.time_gap * v_ref
               - s.relative_speed * np.maximum(s.start - t, 0.0))
-    steer = speed + (x_goal - obs.x) / s.approach
+    error = x_goal - obs.x
+    reach = 0.5 * min(config.dynamics.a_max, -config.dynamics.a_min)  # m/s^2 of margin
+    closing = np.minimum(np.abs(error) / s.approach, np.sqrt(2.0 * reach * np.abs(error)))
+    steer = speed + np.sign(error) * closing
     return np.where(before, np.maximum(steer, 0.0), v)
 
 
