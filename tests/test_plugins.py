@@ -193,7 +193,8 @@ def test_broken_driver_leaves_an_existing_folder_as_it_was(plugins, tmp_path, ca
 
 def test_unknown_name_says_what_is_allowed(plugins, capsys):
     with pytest.raises(ConfigError, match=r"policy 'oracle': unknown driver; allowed: cegt, egt, "
-                                          r"nash, stackelberg, idm, package.module:Factory or an "
+                                          r"nash, stackelberg, idm, scripted, human, "
+                                          r"package.module:Factory or an "
                                           r"entry point of group cegt.policies \(.*slow"):
         cegt.simulate("case1", policies="oracle")
 

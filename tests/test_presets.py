@@ -67,8 +67,9 @@ def test_preset_smoke_run(name):
     assert tr.lane.between(0, config.road.n_lanes - 1).all()
     start = tr[tr.step == 0]
     assert (start.decision.astype(str) == "initial").all() and (start.reward == 0).all()
-    later = tr[tr.step > 0]
-    assert later.decision.astype(str).isin(["imitation", "mutation"]).all()
+    # The policy's own vehicles (a scene's scripted vehicles have their own driver).
+    later = tr[(tr.step > 0) & (tr.driver.astype(str) == tr.policy.astype(str))]
+    assert len(later) and later.decision.astype(str).isin(["imitation", "mutation"]).all()
     egt = later[later.policy == "egt"]
     assert (egt.p_imitation == config.evolution.p_imitation).all() and (egt.a_causal == 0).all()
     # AV 1 is the front-most at t = 0 (docs/model.md D13), in its lane.
