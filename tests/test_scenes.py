@@ -127,3 +127,14 @@ def test_defaults_add_no_scene():
     assert config.scene.closed_lane == -1 and config.scene.obstacle == 0
     state = cegt.state.initial_state(config, 0, np.arange(2))
     np.testing.assert_array_equal(state.desired_lane, state.lane)
+
+
+def test_the_papers_comparison_keeps_its_five_policies():
+    from cegt.config import POLICY_NAMES
+    from cegt.experiments.paper import paper_experiments
+
+    five = ("cegt", "egt", "nash", "stackelberg", "idm")
+    assert {"scripted", "human"} <= set(POLICY_NAMES)
+    for exp in paper_experiments(quick=True):
+        assert set(exp.policies) <= set(five)
+    assert max((exp.policies for exp in paper_experiments()), key=len) == five

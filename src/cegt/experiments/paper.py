@@ -15,11 +15,11 @@ from pathlib import Path
 from typing import Callable
 
 from ..api import resolve_config, simulate
-from ..config import Config, ConfigError, dumps_toml
+from ..config import PAPER_POLICIES, Config, ConfigError, dumps_toml
 from ..results import Results, ResultsError, inside, load_results, version
 from .executor import map_tasks
 
-ALL_POLICIES = ("cegt", "egt", "nash", "stackelberg", "idm")
+ALL_POLICIES = PAPER_POLICIES  # the paper's five; the extensions (scripted, human) are not compared
 PENALTIES = (-100, -200, -300)
 
 
