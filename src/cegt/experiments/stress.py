@@ -35,7 +35,6 @@ Outputs of DIR:
 from __future__ import annotations
 
 import json
-import math
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,18 +83,18 @@ SCENES: dict[str, SceneSpec] = {
     "case2": SceneSpec("case2", "rewards.collision_penalty", (-100.0,), (-100.0,),
                        what="the paper's Case 2, calm reference"),
     "cutin": SceneSpec("cutin", "scripted.time_gap", (0.5, 1.0, 2.0), (0.5, 1.0),
-                       what="cut-in ahead of AV 1 at a time gap (s)"),
+                       what="cut-in time gap (s)"),
     "braking": SceneSpec("braking", "scripted.deceleration", (4.0, 6.0, 8.0), (4.0, 8.0),
-                         what="leader brakes to a stop at a deceleration (m/s²)"),
+                         what="leader deceleration (m/s²)"),
     "stopgo": SceneSpec("stopgo", "scripted.amplitude", (2.0, 4.0), (4.0,),
-                        what="leader oscillates at an amplitude (m/s)"),
+                        what="leader speed amplitude (m/s)"),
     "lanedrop": SceneSpec("lanedrop", "vehicles.density", (15.0, 25.0), (25.0,),
-                          what="lane drop at a density (veh/km/lane)"),
+                          what="density (veh/km/lane)"),
     "highway-mix": SceneSpec("highway", "drivers.share", (0.0, 0.5, 1.0), (0.0, 1.0), MIX,
-                             what="AV share among human drivers, open highway"),
+                             what="AV share among humans"),
     "ring-mix": SceneSpec("ring", "drivers.share", (0.0, 0.5, 1.0), (0.0, 1.0),
                           MIX + ("road.length=500.0",),
-                          what="AV share among human drivers, ring road"),
+                          what="AV share among humans (ring)"),
 }
 # Policy variants: a built-in driver with configuration overrides. The predictive ones need the
 # `[prediction]` section (prediction.model, prediction.steps); without it they are left out of
@@ -357,36 +356,45 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def findings(table: pd.DataFrame, study: Study) -> list[str]:
-    """Plain sentences for the page's summary: per scene, the safest and the most colliding
-    policy at the hardest level, and where CEGT stands."""
+    """Plain sentences for the page's summary: per scene, at its level with the most collisions
+    (mean over policies), the policies from fewest to most collisions, and the least min TTC."""
     out = []
     for scene in study.scenes:
         part = table[(table.scene == scene) & (table.metric == "collisions")]
-        hardest = part.level.max() if SCENES[scene].parameter != "scripted.time_gap" \
-            else part.level.min()
-        if SCENES[scene].parameter == "drivers.share":
-            hardest = part.level.max()
-        at = part[part.level == hardest].sort_values("mean")
-        if at.empty:
+        if part.empty:
             continue
-        best, worst = at.iloc[0], at.iloc[-1]
+        level = part.groupby("level")["mean"].mean().idxmax()
+        at = part[part.level == level].sort_values("mean", kind="stable")
         ttc = table[(table.scene == scene) & (table.metric == "min_ttc")
-                    & (table.level == hardest)].set_index("policy")["mean"]
-        line = (f"{scene} ({SCENES[scene].parameter} = {hardest:g}): fewest collisions "
-                f"{best.policy} ({best['mean']:.3g}/run), most {worst.policy} "
-                f"({worst['mean']:.3g}/run)")
-        if "cegt" in at.policy.values:
-            c = at[at.policy == "cegt"].iloc[0]
-            line += f"; CEGT {c['mean']:.3g}/run, min TTC {ttc.get('cegt', math.nan):.3g} s"
-        out.append(line + ".")
+                    & (table.level == level)].set_index("policy")["mean"]
+        where = f"{scene} at {SCENES[scene].parameter} = {level:g}"
+        if not (at["mean"] > 0).any():
+            worst = ttc.idxmin()
+            out.append(f"{where}: no collisions for any policy; least minimum TTC {worst} "
+                       f"({ttc[worst]:.3g} s), most {ttc.idxmax()} ({ttc.max():.3g} s).")
+            continue
+        ranked = ", ".join(f"{p} {m:.3g}" for p, m in zip(at.policy, at["mean"], strict=True))
+        out.append(f"{where}: collisions per run {ranked}.")
     return out
+
+
+def ordered(table: pd.DataFrame, study: Study) -> pd.DataFrame:
+    """Rows in the study's order: scene, level (ascending), policy."""
+    key = {"scene": {s: k for k, s in enumerate(study.scenes)},
+           "policy": {p: k for k, p in enumerate(study.policies)},
+           "metric": {m: k for k, m in enumerate(METRICS)}}
+    return table.sort_values(["scene", "level", "policy"] + (["metric"] if "metric" in table
+                                                              else ["run"]),
+                             key=lambda c: c.map(key[c.name]) if c.name in key else c,
+                             kind="stable").reset_index(drop=True)
 
 
 def write_outputs(study: Study, runs: pd.DataFrame, out: Path) -> list[Path]:
     """Tables, configurations, figures and the page (no simulation); returns the figure files."""
     from ..viz.stress import render, write_page  # only the parent draws (see density.py)
 
-    table = summary_table(runs)
+    runs = ordered(runs, study)
+    table = ordered(summary_table(runs), study)
     write_text(out / INFO_FILE, json.dumps(study.as_dict(), indent=2, sort_keys=True) + "\n")
     (out / "configs").mkdir(parents=True, exist_ok=True)
     for scene in study.scenes:
@@ -396,8 +404,9 @@ def write_outputs(study: Study, runs: pd.DataFrame, out: Path) -> list[Path]:
     for name, frame in (("stress_runs", runs), ("stress", table)):
         atomic_write(out / f"{name}.parquet", lambda p, f=frame: f.to_parquet(p, index=False))
         write_text(out / f"{name}.csv", frame.to_csv(index=False))
-    labels = {s: f"{s}: {SCENES[s].what}" for s in study.scenes}
-    params = {s: SCENES[s].parameter for s in study.scenes}
+    labels = {s: s for s in study.scenes}
+    params = {s: SCENES[s].what if len(study.levels[s]) > 1 else "one level (calm reference)"
+              for s in study.scenes}
     figures = render(table, study.scenes, study.policies, out / "figures", METRICS,
                      METRIC_LABELS, labels, params)
     write_page(out / "stress.html", table, findings(table, study), figures, study.as_dict(),

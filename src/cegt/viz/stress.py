@@ -35,6 +35,13 @@ def stress_figure(table: pd.DataFrame, scenes, policies, metric: str, ylabel: st
     part = table[table.metric == metric]
     for ax, scene in zip(axes, scenes, strict=False):
         here = part[part.scene == scene]
+        ax.set_title(labels.get(scene, scene), fontsize=8)
+        if not np.isfinite(here["mean"].to_numpy(float)).any():
+            ax.text(0.5, 0.5, "not measured in this scene", ha="center", va="center",
+                    transform=ax.transAxes, fontsize=8, color="#777777")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
         for policy in style.ordered_policies(policies):
             line = here[here.policy == policy].sort_values("level")
             if line.empty:
@@ -46,7 +53,6 @@ def stress_figure(table: pd.DataFrame, scenes, policies, metric: str, ylabel: st
                     marker="o", markersize=3, linewidth=1.4, linestyle="--" if dashed else "-",
                     zorder=style.policy_zorder(policy.split("+")[0]) + 1)
             ax.fill_between(x, line.ci_low, line.ci_high, color=color, alpha=0.15, linewidth=0)
-        ax.set_title(labels.get(scene, scene), fontsize=8)
         ax.set_xlabel(parameters.get(scene, ""), fontsize=8)
         style.finish_axes(ax)
     for ax in axes[len(scenes):]:

@@ -22,10 +22,11 @@ POLICY_COLORS = {
     "idm": "#7F7F7F",          # grey
     "sumo-krauss": "#E69F00",  # orange
     "sumo-idm": "#0072B2",     # blue
+    "human": "#000000",        # black: the human drivers of docs/stress.md
 }
 POLICY_LABELS = {
     "cegt": "CEGT", "egt": "EGT", "nash": "Nash", "stackelberg": "Stackelberg", "idm": "IDM",
-    "sumo-krauss": "SUMO Krauss", "sumo-idm": "SUMO IDM",
+    "sumo-krauss": "SUMO Krauss", "sumo-idm": "SUMO IDM", "human": "human",
 }
 _EXTRA_COLORS = ("#8C564B", "#BCBD22", "#17BECF", "#1F77B4", "#9467BD", "#FF7F0E")
 
