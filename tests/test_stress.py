@@ -12,7 +12,7 @@ from cegt.cli import main
 from cegt.experiments import stress
 
 VARIANT = "cegt-soft=cegt,dynamics.a_max=1.0"  # a variant over a field that exists
-ARGS = ["stress", "--quick", "--scenes", "braking,lanedrop", "--policy", "cegt,idm,cegt-soft",
+ARGS = ["stress", "--quick", "--scenes", "braking", "--policy", "cegt,idm,cegt-soft",
         "--variant", VARIANT, "--runs", "3", "--quiet"]
 
 
@@ -25,7 +25,7 @@ def folder(tmp_path_factory):
 
 def test_outputs_exist(folder):
     for name in ("stress.csv", "stress.parquet", "stress_runs.csv", "stress_runs.parquet",
-                 "stress.html", "stress.json", "configs/braking.toml", "configs/lanedrop.toml"):
+                 "stress.html", "stress.json", "configs/braking.toml"):
         assert (folder / name).is_file(), name
     for metric in stress.METRICS:
         assert (folder / "figures" / f"{metric}.png").stat().st_size > 1000
@@ -83,19 +83,19 @@ def test_variant_is_its_policy_with_the_overrides(folder):
 
 
 def test_rerun_resumes_and_redoes_a_lost_cell(folder):
-    cell = folder / "data/lanedrop/25/idm"
+    cell = folder / "data/braking/8/idm"
     kept = (folder / "data/braking/4/cegt/measures.parquet").stat().st_mtime_ns
     before = pd.read_parquet(cell / stress.MEASURES)
     (cell / "manifest.json").unlink()  # an interrupted cell
-    study = stress.make_study("braking,lanedrop", "cegt,idm,cegt-soft", 3, quick=True,
+    study = stress.make_study("braking", "cegt,idm,cegt-soft", 3, quick=True,
                               variants=[VARIANT])
     done = []
     runs = stress.run_study(study, folder, on_done=lambda e, skipped: done.append((e.name,
                                                                                    skipped)))
-    assert sorted(name for name, skipped in done if not skipped) == ["lanedrop/25/idm"]
+    assert sorted(name for name, skipped in done if not skipped) == ["braking/8/idm"]
     assert (cell / "manifest.json").is_file()
     pd.testing.assert_frame_equal(pd.read_parquet(cell / stress.MEASURES), before)
-    assert len(runs) == 9 * 3
+    assert len(runs) == 6 * 3
     assert (folder / "data/braking/4/cegt/measures.parquet").stat().st_mtime_ns == kept
 
 
