@@ -12,7 +12,10 @@ the normal draws (kernels.normal_grid, one vectorised loop) and the imitation th
 (numpy's tanh) is made afterwards.
 
 Used for CEGT, EGT and IDM/MOBIL when the kernels are on, the motion is the engine's own (not
-SUMO's) and the causal window never wraps within the run; everything else takes `simulate.step`.
+SUMO's) and the causal window never wraps within the run, alone or beside scripted vehicles (the
+dynamic scenes of docs/stress.md: `_scripted_target` is `policies.scripted.target_speed` in the
+same operations; the oscillation's sine is made by numpy for a block beforehand); everything else
+takes `simulate.step`.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from .policies.cegt import CEGT
 from .policies.egt import EGT
 from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
+from .policies.mixed import Mixed
+from .policies.scripted import PROFILES
 from .random import Purpose
 from .storage import POOL
 
@@ -35,13 +40,70 @@ ROW_FIELDS = ("c_bar", "e_causal", "colliding_pairs", "collision_events")
 BLOCK = 64  # steps advanced by one compiled call (their draws made in one vectorised call)
 IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
 IDM = int(DecisionKind.IDM)
+EXTERNAL = int(DecisionKind.EXTERNAL)
+
+
+COMPILED = (CEGT, EGT, IDMMobil)
+
+
+def scripted_mix(policy) -> bool:
+    """A bound mix of one compiled driver (code 0) and scripted vehicles, nothing else."""
+    return (type(policy) is Mixed and policy.masks is not None and len(policy.drivers) == 2
+            and policy.drivers[1] == "scripted" and type(policy.policies[0]) in COMPILED)
 
 
 def supports(config: Config, policy, advance) -> bool:
     """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
     window = config.causal.window
-    return (kernels.enabled() and advance is None and type(policy) in (CEGT, EGT, IDMMobil)
+    return (kernels.enabled() and advance is None
+            and (type(policy) in COMPILED or scripted_mix(policy))
             and (window == 0 or window > config.n_steps) and not readings_set(config))
+
+
+def scripted_params(config: Config) -> np.ndarray:
+    """The constants of `_scripted_target`, computed as `policies.scripted.target_speed` does."""
+    s, dyn = config.scripted, config.dynamics
+    stopped = s.start + max(s.speed - s.low_speed, 0.0) / s.deceleration
+    reach = 0.5 * min(dyn.a_max, -dyn.a_min)
+    return np.array([PROFILES.index(s.profile), s.speed, s.start, s.deceleration * dyn.dt,
+                     s.low_speed, stopped + s.hold, s.resume * dyn.dt, s.reference - 1,
+                     config.vehicles.length, s.time_gap, s.relative_speed, s.approach,
+                     2.0 * reach], dtype=np.float64)
+
+
+def _scripted_target_py(sp, t, v, x, x_ref, v_ref, wave):
+    """`policies.scripted.target_speed` of one vehicle at time t (s), operation for operation;
+    `wave` is the oscillation's speed + amplitude sin(...) at t (made by numpy)."""
+    code, speed, start = int(sp[0]), sp[1], sp[2]
+    before = t < start
+    if code == 0:  # constant
+        return speed
+    if code == 1:  # brake
+        if before:
+            return speed
+        if t < sp[5]:
+            braked = v - sp[3]
+            return braked if (braked >= sp[4] or braked != braked) else sp[4]
+        resumed = v + sp[6]
+        return resumed if (resumed <= speed or resumed != resumed) else speed
+    if code == 2:  # oscillate
+        if before:
+            return speed
+        return wave if (wave >= 0.0 or wave != wave) else 0.0
+    if not before:  # cut_in, from its start: hold the speed
+        return v
+    later = start - t
+    goal = x_ref + sp[8] + sp[9] * v_ref - sp[10] * (later if later >= 0.0 else 0.0)
+    error = goal - x
+    size = abs(error)
+    linear, bounded = size / sp[11], np.sqrt(sp[12] * size)
+    closing = linear if (linear <= bounded or linear != linear) else bounded
+    sign = 1.0 if error > 0 else (-1.0 if error < 0 else 0.0)
+    steer = (v_ref + sp[10]) + sign * closing
+    return steer if (steer >= 0.0 or steer != steer) else 0.0
+
+
+_scripted_target = _jit(_scripted_target_py, _nrt=False)
 
 
 
@@ -159,7 +221,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
              v, lane, target,
              desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
              total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c, acc_c,
-             out_f, out_i, out_r, scratch):
+             out_f, out_i, out_r, scratch, scripted, sp, wave):
     """One step of every run, in place on the state arrays; returns this step's contact keys.
 
     Follows simulate.step line for line (see its numbered comments); out_f, out_i, out_r receive the
@@ -170,6 +232,9 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
     R < p_fixed. Imitators add `imitation_noise` (eq. 21). IDM (`is_idm`, constants `idm_c`,
     `mobil_c`; p_fixed NaN, the recorded P_imitation): target v + a dt (policies.idm._acceleration)
     and MOBIL's lane-change starts (policies.idm._mobil_terms) in place of the gap-acceptance rule.
+    `scripted` (runs, vehicles) marks the vehicles of the scripted driver (`_scripted_target`,
+    constants `sp`, this step's oscillation `wave`): their own target, kind EXTERNAL, no A_causal,
+    no P_imitation, and their own lane-change start (a cut-in from its start) in place of the rule.
     """
     (dt, a_min, a_max, v_min, v_max, min_spacing, duration, width, length, coop_scale, neg_lam,
      sigma, vicinity, horizon, safety_base, efficiency_base, penalty, d_safe, lateral_threshold,
@@ -257,8 +322,14 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
                 if desired[b, i] != ln[i] and tgt[i] == ln[i]:
                     moves[i] = _mobil_terms(i, s, vb, ln, tgt, desired[b], ldr, flw, gap, a_idm,
                                             period, length, idm_c, mobil_c)[8]
+        t_now = float(step + 1) * dt
         for i in range(n):
-            if is_idm:
+            if scripted[b, i]:
+                ref = int(sp[7])
+                tv = _scripted_target(sp, t_now, vb[i], x_new[i], x_new[ref], vb[ref], wave)
+                out_i[2, b, i] = EXTERNAL
+                a_c[i] = 0.0
+            elif is_idm:
                 tv = vb[i] + a_idm[i] * dt
                 out_i[2, b, i] = IDM
             elif imitates[i]:
@@ -382,6 +453,13 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
         out_r[0, b], out_r[1, b], out_r[2, b], out_r[3, b] = c_bar_b, e_causal, n_pairs, fresh
         # 6. Lane-change starts (docs/model.md, step 8): both new gaps >= max(d_safe, time_gap * v); MOBIL's.
         for i in range(n):
+            if scripted[b, i]:
+                if (int(sp[0]) == 3 and t_now >= sp[2] and desired[b, i] != ln[i]
+                        and target[b, i] == ln[i]):
+                    target[b, i] = ln[i] + (1 if desired[b, i] > ln[i] else -1)
+                    elapsed[b, i] = 0.0
+                    lane_changes[b, i] += 1
+                continue
             if is_idm:
                 if moves[i]:
                     target[b, i] = ln[i] + (1 if desired[b, i] > ln[i] else -1)
@@ -426,7 +504,7 @@ def _step_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, hea
             cum_reward[b, i] = cum_reward[b, i] + rw[i]
             out_f[15, b, i] = cum_reward[b, i]
             out_f[16, b, i] = infl[i]
-            out_f[17, b, i] = p_fixed
+            out_f[17, b, i] = np.nan if scripted[b, i] else p_fixed
             out_i[0, b, i], out_i[1, b, i] = ln[i], target[b, i]
             out_i[3, b, i] = in_pairs[i] > 0
             out_i[4, b, i] = target[b, i] != ln[i]
@@ -450,7 +528,7 @@ def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, he
               desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar, c_low, c_high,
               total_sum, keys, causal_noise, threshold, imitation_noise, offsets, pos_c, vel_c,
               acc_c, out_f, out_i, out_r, slots, at, ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
-              imitation, evolutionary, events_vehicle):
+              imitation, evolutionary, events_vehicle, scripted, sp, waves):
     """Steps first + 1 .. first + len(slots): each written to out_f[slots[k]], out_i[slots[k]] and
     out_r[k], and added to the summaries' totals (metrics.Totals); returns the contact keys.
     `at` holds the positions of v, ttc, gap (floats) and kind, events (ints) in the fields."""
@@ -461,7 +539,8 @@ def _steps_py(P, periodic, n_lanes, is_cegt, p_fixed, is_idm, idm_c, mobil_c, he
                      first + k, x, v, lane,
                      target, desired, elapsed, lane_changes, reward, cum_reward, leader, mom, c_bar,
                      c_low, c_high, total_sum, keys, causal_noise[k], threshold[k],
-                     imitation_noise[k], offsets, pos_c, vel_c, acc_c, f, i, out_r[k], scratch)
+                     imitation_noise[k], offsets, pos_c, vel_c, acc_c, f, i, out_r[k], scratch,
+                     scripted, sp, waves[k])
         _accumulate(f[at[0]], f[at[1]], f[at[2]], i[at[3]], i[at[4]], ttc_threshold, v_sum,
                     min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
     return keys
@@ -477,6 +556,12 @@ class Loop:
         self.config, self.seed, self.runs = config, seed, runs
         self.cegt = policy.name == "cegt"
         self.idm = policy.name == "idm"
+        b, n = state.shape
+        mixed = scripted_mix(policy)
+        self.scripted = (np.ascontiguousarray(policy.masks[1]) if mixed
+                         else np.zeros((b, n), dtype=bool))
+        self.any_scripted = bool(self.scripted.any())
+        self.sp = scripted_params(config)
         self.idm_constants = idm_constants(config.idm), mobil_constants(config.mobil)
         b, n = state.shape
         self.params = _params(config, n)
@@ -524,6 +609,12 @@ class Loop:
             causal_noise = threshold = np.zeros((count, 1, 1))
         slots = recorder.reserve(steps)
         rows = np.empty((count, len(ROW_FIELDS), b))
+        s = c.scripted
+        if self.any_scripted and s.profile == "oscillate":  # numpy's sine, as scripted's
+            t = np.asarray(steps, dtype=np.float64) * c.dynamics.dt
+            waves = s.speed + s.amplitude * np.sin(2.0 * np.pi * (t - s.start) / s.period)
+        else:
+            waves = np.zeros(count)
         t = recorder.totals
         self.keys = _steps(self.params, self.periodic, self.n_lanes, self.cegt,
                            np.nan if self.idm else float(c.evolution.p_imitation), self.idm,
@@ -534,7 +625,8 @@ class Loop:
                            self.keys, causal_noise, threshold, imitation_noise, self.offsets, *self.path,
                            recorder.floats, recorder.ints, rows, slots, recorder.positions,
                            float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
-                           t.any_below, t.imitation, t.evolutionary, t.events_vehicle)
+                           t.any_below, t.imitation, t.evolutionary, t.events_vehicle,
+                           self.scripted, self.sp, waves)
         self.step_index += count
         if self.cegt:  # P_imitation of the kept steps (eq. 17), from their A_causal
             kept = slots[slots < recorder.scratch_slot]  # consecutive (Recorder.reserve)
@@ -543,6 +635,8 @@ class Loop:
                 causal.imitation_probability(recorder.floats[held, at["a_causal"]], c.causal.alpha,
                                              c.causal.beta,
                                              out=recorder.floats[held, at["p_imitation"]])
+                if self.any_scripted:  # the scripted vehicles have none
+                    recorder.floats[held, at["p_imitation"]][:, self.scripted] = np.nan
         recorder.commit(steps, slots, dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True)))
 
     def release(self) -> None:

@@ -450,7 +450,8 @@ class BatchResult:
 
 
 def _add_block_adjustment(config: Config, recorder: Recorder, noise: np.ndarray,
-                          c_bar_before: np.ndarray) -> np.ndarray:
+                          c_bar_before: np.ndarray,
+                          scripted: np.ndarray | None = None) -> np.ndarray:
     """The compiled step's A_causal over the block it just committed (eq. 16), added to the
     totals for `total_reward_no_causal`: from the causal noise that block used (fused.Loop's
     draws, (steps, runs, vehicles)) and its rows' C_bar, with causal.adjustment's arithmetic, so
@@ -459,6 +460,8 @@ def _add_block_adjustment(config: Config, recorder: Recorder, noise: np.ndarray,
     c_bar = recorder.rows[-1]["c_bar"]  # (steps, runs)
     before = np.concatenate([c_bar_before[None], c_bar[:-1]])
     a_causal = causal.adjustment(config.causal.cm, noise, before)
+    if scripted is not None:  # the scripted vehicles' decisions carry A_causal 0
+        a_causal = np.where(scripted, 0.0, a_causal)
     for k in range(len(a_causal)):
         recorder.totals.add_causal(a_causal[k])
     return c_bar[-1]
@@ -502,7 +505,8 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                                   min(fused.BLOCK, config.n_steps - loop.step_index))
             loop.advance(recorder, count)
             if loop.cegt:
-                c_bar = _add_block_adjustment(config, recorder, loop.draws[1, :count], c_bar)
+                c_bar = _add_block_adjustment(config, recorder, loop.draws[1, :count], c_bar,
+                                              loop.scripted if loop.any_scripted else None)
             if on_step is not None:
                 for _ in range(count):
                     on_step()

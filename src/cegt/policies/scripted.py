@@ -32,6 +32,8 @@ from ..config import Config
 from ..random import Draws
 from .base import Decision, DecisionKind, Observation
 
+PROFILES = ("constant", "brake", "oscillate", "cut_in")  # config.Scripted.profile, coded in fused
+
 
 def profile_time(step, dt: float, runs: int) -> np.ndarray:
     """(runs, 1) time in s of the speed being set at `step` (one step, or one per run)."""
