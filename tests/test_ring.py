@@ -263,7 +263,16 @@ def test_every_policy_runs_on_the_ring(changing_ring):
     assert tr.gap.notna().all()
     sb = tr[(tr.policy == "stackelberg") & (tr.step > 0)]
     assert (sb.decision == DecisionKind.LEADER.name.lower()).all()  # everyone has a follower
-    assert runs.groupby("policy", observed=True).mean_speed.mean().between(0, 30).all()
+    # Each run's mean speed is the mean of its recorded speeds over steps 1..T (the metric sums
+    # them across the seam as anywhere else), and the odometer advanced by about that speed.
+    moving = tr[tr.step > 0].groupby(["policy", "run"], observed=True).v.mean()
+    shown = runs.set_index(["policy", "run"]).mean_speed.loc[moving.index]
+    np.testing.assert_allclose(shown.to_numpy(), moving.to_numpy(), rtol=1e-12)
+    assert (moving > 1.0).all()  # nobody stood still on a ring with room to drive
+    x = tr.sort_values("step").groupby(["policy", "run", "vehicle"], observed=True).x
+    travelled = (x.last() - x.first()).groupby(["policy", "run"], observed=True).mean()
+    duration = changing_ring.config.n_steps * changing_ring.config.dynamics.dt
+    np.testing.assert_allclose(travelled.loc[moving.index] / duration, moving, rtol=0.1)
 
 
 def test_a_lone_vehicle_has_no_leader_on_the_ring():
