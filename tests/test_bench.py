@@ -121,6 +121,6 @@ def test_a_run_prints_every_row_then_the_ratios_and_writes_them(monkeypatch, tmp
     assert [r["policy"] for r in lines[:2]] == ["cegt", "limit"]
     assert [r["ratio"] for r in lines[2:]] == [t[0] for t in bench.TARGETS]
     (limit,) = [r for r in lines[2:] if r["ratio"] == "cegt/limit"]
-    assert limit["value"] == pytest.approx(
-        lines[0]["vehicle_steps_per_s"] / lines[1]["vehicle_steps_per_s"], rel=1e-3)
+    assert limit["value"] == pytest.approx(  # the ratio is printed to 4 decimals
+        lines[0]["vehicle_steps_per_s"] / lines[1]["vehicle_steps_per_s"], rel=1e-3, abs=5e-5)
     assert [json.loads(t) for t in (tmp_path / "b.jsonl").read_text().splitlines()] == lines
