@@ -93,6 +93,34 @@ class EnginePaths:
             return on_numpy, fn(*args, **kwargs)
 
 
+# The small `cegt paper` job of the end-to-end tests (test_paper, test_faults, test_bad_input).
+PAPER_ARGS = ["--quick", "--runs-collisions", "4", "--runs-curves", "2", "--quiet"]
+
+
+@pytest.fixture(scope="session")
+def paper_folder(tmp_path_factory) -> Path:
+    """A finished `cegt paper` folder of the job PAPER_ARGS: every experiment, figure, table and
+    the report. Built once per test session, shared by the xdist workers (the first to ask builds
+    it under a lock, the others wait and reuse it), and never changed: a test that reruns, rebuilds
+    or breaks something works on its own copy."""
+    from cegt.cli import main
+
+    base = tmp_path_factory.getbasetemp()
+    shared = os.environ.get("PYTEST_XDIST_WORKER") is not None
+    try:
+        import fcntl
+    except ImportError:  # no file locks (Windows): each worker builds its own
+        fcntl, shared = None, False
+    root = base.parent if shared else base
+    out = root / "paper-folder" / "results"
+    with open(root / "paper-folder.lock", "w") as lock:
+        if fcntl is not None:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (out / "manifest.json").is_file():  # not yet built (or interrupted: resumed)
+            assert main(["paper", "--out", str(out), *PAPER_ARGS]) == 0
+    return out
+
+
 @pytest.fixture(scope="session")
 def engine_paths() -> EnginePaths:
     """Switch the engine between its compiled kernels and its numpy path (see EnginePaths)."""

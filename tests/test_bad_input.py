@@ -28,9 +28,8 @@ import cegt
 from cegt import ConfigError
 from cegt.cli import main
 from cegt.config import SECTIONS, Config, apply_overrides, from_dict, to_dict
-from cegt.experiments.job import JOB_FILE, Job
-from cegt.experiments.paper import run_all
-from cegt.results import sha256, version, write_manifest, write_text
+from cegt.experiments.job import JOB_FILE
+from cegt.results import sha256
 
 from .test_robustness import check_numbers
 
@@ -53,18 +52,6 @@ def toml(text: str) -> Setup:
 
 
 # ---------------------------------------------------------------- folders to break
-
-
-@pytest.fixture(scope="module")
-def paper_folder(tmp_path_factory) -> Path:
-    """A small finished `cegt paper` data folder (no figures: report fails before drawing)."""
-    out = tmp_path_factory.mktemp("paper") / "p"
-    job = Job(runs_collisions=2, runs_curves=1, seed=0, quick=True)
-    run_all(job.experiments(), job.seed, out / "data")
-    write_text(out / JOB_FILE, json.dumps({**job.as_dict(), "cegt_version": version()},
-                                          indent=2, sort_keys=True) + "\n")
-    write_manifest(out, [JOB_FILE] + [f"data/{e.name}/manifest.json" for e in job.experiments()])
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +78,8 @@ def _rewrite_table(folder: Path, name: str, edit) -> None:
 
 
 def broken_paper(mutate: Callable[[Path], None]) -> Setup:
-    """A copy of the finished `cegt paper` folder at tmp/p, then `mutate(tmp/p)`."""
+    """A copy of the session's finished `cegt paper` folder (conftest's `paper_folder`, shared with
+    test_paper) at tmp/p, then `mutate(tmp/p)`."""
     def setup(tmp: Path, fixture) -> None:
         shutil.copytree(fixture("paper_folder"), tmp / "p")
         mutate(tmp / "p")

@@ -30,9 +30,8 @@ import cegt.results
 from cegt.cli import main
 from cegt.results import ResultsError, load_results, verify
 
+from .conftest import PAPER_ARGS as ARGS
 from .conftest import file_contents
-
-ARGS = ["--quick", "--runs-collisions", "4", "--runs-curves", "2", "--quiet"]
 
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:
@@ -90,13 +89,10 @@ def _outputs(out: Path) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> dict[str, bytes]:
-    out = tmp_path_factory.mktemp("uninterrupted") / "r"
-    proc = subprocess.run([sys.executable, "-m", "cegt.cli", "paper", "--out", str(out), *ARGS],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    verify(out)  # the top-level manifest covers every output
-    return _outputs(out)
+def reference(paper_folder) -> dict[str, bytes]:
+    """The outputs of an uninterrupted job of ARGS: the session's finished folder (conftest)."""
+    verify(paper_folder)  # the top-level manifest covers every output
+    return _outputs(paper_folder)
 
 
 def _assert_no_temporaries(out: Path) -> None:

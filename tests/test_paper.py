@@ -1,8 +1,9 @@
 """`cegt paper` end to end on a small job: every output, resume, rebuild of only what changed,
 workers and Dask, the top-level manifest, the report page and its summary.
 
-The module's finished folder `paper_dir` is never changed: a test that reruns, rebuilds or breaks
-something works on its own copy, so the tests pass in any order."""
+The finished folder `paper_dir` (the session's, shared with test_faults and test_bad_input) is
+never changed: a test that reruns, rebuilds or breaks something works on its own copy, so the
+tests pass in any order."""
 
 from __future__ import annotations
 
@@ -20,15 +21,13 @@ from cegt.results import load_results, verify
 from cegt.viz.figures import FIGURES
 
 from .browser import render, require_browser
-
-SMALL = ["--quick", "--runs-collisions", "6", "--runs-curves", "3", "--quiet"]
+from .conftest import PAPER_ARGS as SMALL
 
 
 @pytest.fixture(scope="module")
-def paper_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper") / "results"
-    assert main(["paper", "--out", str(out), *SMALL]) == 0
-    return out
+def paper_dir(paper_folder):
+    """The session's finished folder of the job SMALL (conftest: built once, shared)."""
+    return paper_folder
 
 
 @pytest.fixture
@@ -62,12 +61,12 @@ def test_every_output_is_written(paper_dir):
     for name in ("reproduction.csv", "reproduction.md", "report.html", "job.json"):
         assert (paper_dir / name).is_file()
     job, data = load_job(paper_dir)
-    assert job == Job(6, 3, 0, True)
+    assert job == Job(4, 2, 0, True)
     assert set(data) == {"lane_change", "case1", "case2_p100", "case2_p200", "case2_p300"}
     for name in ("case1", "case2_p100"):
         assert set(data[name].runs.policy.astype(str)) == {"cegt", "egt", "nash", "stackelberg",
                                                            "idm"}
-        assert len(data[name].runs) == 5 * 6
+        assert len(data[name].runs) == 5 * 4
     header = (paper_dir / "reproduction.csv").read_text().splitlines()[0]
     for col in ("claim", "paper", "ours", "ci_low", "ci_high", "verdict"):
         assert col in header.split(",")
@@ -123,17 +122,16 @@ def test_a_missing_or_corrupt_output_is_rebuilt_to_the_same_bytes(copy, renamed,
     verify(copy)
 
 
-def test_report_rebuilds_the_same_table_without_simulating(copy, paper_dir):
-    (copy / "reproduction.csv").unlink()
-    (copy / "report.html").unlink()
-    assert main(["report", str(copy), "--quiet"]) == 0
-    assert (copy / "reproduction.csv").read_bytes() == \
-        (paper_dir / "reproduction.csv").read_bytes()
-    assert (copy / "report.html").is_file()
+def _without_data(paper_dir, out):
+    """A copy of the finished folder whose experiments are all gone: a rerun simulates every one
+    again, and redraws a figure only if its data come out different."""
+    shutil.copytree(paper_dir, out)
+    shutil.rmtree(out / "data")
+    return out
 
 
 def test_workers_give_identical_data(paper_dir, tmp_path):
-    out = tmp_path / "two"
+    out = _without_data(paper_dir, tmp_path / "two")
     assert main(["paper", "--out", str(out), "--workers", "2", *SMALL]) == 0
     for path in (paper_dir / "data").rglob("*.parquet"):
         twin = out / "data" / path.relative_to(paper_dir / "data")
@@ -234,11 +232,13 @@ def test_report_opens_with_a_summary_of_the_reproduction_table(paper_dir):
 
 
 def test_changed_configuration_is_redone_not_reused(paper_dir, tmp_path):
+    """A finished folder rerun with other run counts: every experiment is simulated again."""
     out = tmp_path / "other"
-    assert main(["paper", "--out", str(out), "--quick", "--runs-collisions", "4", "--runs-curves",
+    shutil.copytree(paper_dir, out)
+    assert main(["paper", "--out", str(out), "--quick", "--runs-collisions", "3", "--runs-curves",
                  "2", "--quiet"]) == 0
-    _, data = load_job(out)
-    assert len(data["case1"].runs) == 5 * 4
+    job, data = load_job(out)
+    assert job.runs_collisions == 3 and len(data["case1"].runs) == 5 * 3
 
 
 def test_dask_local_cluster_gives_identical_data(paper_dir, tmp_path):
@@ -249,7 +249,7 @@ def test_dask_local_cluster_gives_identical_data(paper_dir, tmp_path):
         if os.environ.get("CI"):  # CI installs the extra: the test must run there
             raise
         pytest.skip("the extra cegt[distributed] is not installed")
-    out = tmp_path / "dask"
+    out = _without_data(paper_dir, tmp_path / "dask")
     assert main(["paper", "--out", str(out), "--scheduler", "local", "--workers", "2",
                  *SMALL]) == 0
     for path in (paper_dir / "data").rglob("*"):
@@ -260,20 +260,28 @@ def test_dask_local_cluster_gives_identical_data(paper_dir, tmp_path):
         assert (out / name).read_bytes() == (paper_dir / name).read_bytes()
 
 
-def test_top_level_manifest_covers_every_output_and_report_writes_it_last(copy, renamed):
+def test_top_level_manifest_covers_every_output_and_report_writes_it_last(copy, renamed,
+                                                                          paper_dir):
     """`cegt paper` ends with a manifest of its outputs (and of each experiment's manifest);
     `cegt report` rewrites every output through a temporary name and a rename, whether or not it
-    is up to date, the manifest last, so a folder with a manifest is complete and checks."""
+    is up to date, the manifest last, so a folder with a manifest is complete and checks. The
+    table and page it rebuilds without simulating (here deleted first) are the job's own."""
     names = set(verify(copy)["files"])
     expected = {"job.json", "reproduction.csv", "reproduction.md", "report.html"}
     expected |= {f"figures/{n}.{ext}" for n in FIGURES for ext in ("png", "pdf")}
     expected |= {f"data/{n}/manifest.json" for n in ("lane_change", "case1", "case2_p100",
                                                      "case2_p200", "case2_p300")}
     assert expected <= names
+    (copy / "reproduction.csv").unlink()
+    (copy / "report.html").unlink()
     assert main(["report", str(copy), "--quiet"]) == 0
+    assert not any(n.startswith("data/") for n in renamed)  # nothing simulated
     rebuilt = {n for n in names if not n.startswith("data/") and n != "job.json"} | {BUILD}
     assert rebuilt <= set(renamed), rebuilt - set(renamed)
     assert renamed[-1] == "manifest.json"
+    for name in ("reproduction.csv", "reproduction.md"):
+        assert (copy / name).read_bytes() == (paper_dir / name).read_bytes(), name
+    assert (copy / "report.html").is_file()
     verify(copy)
 
 
