@@ -13,6 +13,8 @@ import contextlib
 import dataclasses
 import importlib.util
 import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,6 +23,7 @@ import pytest
 from hypothesis import settings
 from hypothesis import strategies as st
 
+import cegt
 from cegt.config import Config
 from cegt.policies import Observation
 from cegt.road import gather, neighbours
@@ -30,6 +33,39 @@ if TYPE_CHECKING:
 
 settings.register_profile("reproducible", derandomize=True, print_blob=True)
 settings.load_profile("reproducible")  # before the test modules build their settings from it
+
+# ---------------------------------------------------------------- the compiled code, once
+
+# Drivers and roads whose compiled code the warm-up below asks for, in two processes at once.
+WARM_UP = (
+    "import cegt\n"
+    "for scenario in ('case2', 'ring'):\n"
+    "    cegt.simulate(scenario, policies={policies!r}, runs=1, duration=0.5)\n")
+
+
+def pytest_sessionstart(session) -> None:
+    """Under xdist (`-n 2`), compile the engine into numba's disk cache before the workers start.
+
+    The compiled functions are cached beside the sources (`cache=True`), but a fresh checkout has
+    no cache: each worker then compiles what its first tests need (about a minute of CPU for the
+    whole engine), often the same functions on both at once, and a `cegt paper` subprocess started
+    before a worker saved them compiles them again (and a killed one never saves them). Two
+    processes fill the cache here, side by side, one per half of the drivers; every worker and
+    subprocess after them loads it. With a filled cache they only read it (a few seconds)."""
+    config = session.config
+    if hasattr(config, "workerinput") or not (config.getoption("numprocesses", None) or 0):
+        return  # an xdist worker, or no workers at all: compile where it is needed
+    if importlib.util.find_spec("numba") is None or os.environ.get("CEGT_KERNELS") == "numpy":
+        return
+    source = str(Path(cegt.__file__).resolve().parent.parent)  # the cegt these tests import
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [source, *filter(None, [os.environ.get("PYTHONPATH")])])}
+    procs = [subprocess.Popen([sys.executable, "-c", WARM_UP.format(policies=policies)], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for policies in ("cegt,egt", "nash,stackelberg,idm")]
+    for proc in procs:
+        _, err = proc.communicate()
+        assert proc.returncode == 0, f"the numba warm-up failed:\n{err}"
 
 # ---------------------------------------------------------------- plain helpers
 

@@ -14,6 +14,9 @@ from cegt.config import Config, ConfigError
 from cegt.experiments import calibrate
 from cegt.experiments.paper import paper_experiments, preset_cases
 
+# Its module fixtures are built on one xdist worker only (`--dist loadgroup`, pyproject.toml).
+pytestmark = pytest.mark.xdist_group("test_calibrate")
+
 TINY = ["--budget", "6", "--runs", "3", "--duration", "1", "--quiet"]
 BASELINE_SECTIONS = ("nash", "stackelberg", "idm", "mobil")
 

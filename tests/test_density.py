@@ -11,6 +11,9 @@ import pytest
 from cegt.cli import main
 from cegt.experiments.density import METRICS, parse_densities
 
+# Its module fixtures are built on one xdist worker only (`--dist loadgroup`, pyproject.toml).
+pytestmark = pytest.mark.xdist_group("test_density")
+
 TINY = ["--densities", "20:60:40", "--policy", "cegt,nash,idm", "--runs", "2", "--seed", "3",
         "--duration", "2", "--set", "vehicles.n_vehicles=12", "--quiet"]
 FIGURES = ("fundamental_diagram", "speed_density")

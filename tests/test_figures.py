@@ -15,6 +15,9 @@ import cegt.policies.available  # noqa: F401  (registers the built-in policies)
 from cegt.policies import REGISTRY
 from cegt.viz import FIGURES, animate, render_all, save_figure, style
 
+# Its module fixtures are built on one xdist worker only (`--dist loadgroup`, pyproject.toml).
+pytestmark = pytest.mark.xdist_group("test_figures")
+
 EXPECTED = [
     "fig05_lane_change", "fig06_case1_run", "fig07_case1_causal", "fig08_case1_reward_cegt_egt",
     "fig09_case1_collisions", "fig10_case1_ttc_all", "fig11_case1_ttc_av1_av2",

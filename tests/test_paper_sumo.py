@@ -22,6 +22,9 @@ from cegt.cli import main
 from cegt.experiments.job import Job, load_job
 from cegt.results import load_results, verify
 
+# Its module fixtures are built on one xdist worker only (`--dist loadgroup`, pyproject.toml).
+pytestmark = pytest.mark.xdist_group("test_paper_sumo")
+
 HAVE_SUMO = sumo.available()
 needs_sumo = pytest.mark.skipif(
     not HAVE_SUMO and os.environ.get("CEGT_REQUIRE_SUMO") != "1" and not os.environ.get("CI"),

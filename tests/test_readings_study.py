@@ -14,6 +14,9 @@ from cegt.cli import main
 from cegt.config import ConfigError
 from cegt.experiments import calibrate, readings
 
+# Its module fixtures are built on one xdist worker only (`--dist loadgroup`, pyproject.toml).
+pytestmark = pytest.mark.xdist_group("test_readings_study")
+
 TINY = ["--quick", "--runs", "4", "--constants", "default", "--readings", "baseline,R1-beta50",
         "--quiet"]
 

@@ -18,6 +18,9 @@ from cegt.policies.base import DecisionKind
 from . import reference as ref
 from .conftest import as_set
 
+# Its module fixtures are built on one xdist worker only (`--dist loadgroup`, pyproject.toml).
+pytestmark = pytest.mark.xdist_group("test_ring")
+
 L, LENGTH, D_SAFE, LAT = 200.0, 5.0, 5.0, 3.5
 POLICIES = "cegt,egt,nash,stackelberg,idm"
 

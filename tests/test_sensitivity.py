@@ -10,6 +10,9 @@ import pytest
 from cegt.cli import main
 from cegt.experiments.sensitivity import parse_param
 
+# Its module fixtures are built on one xdist worker only (`--dist loadgroup`, pyproject.toml).
+pytestmark = pytest.mark.xdist_group("test_sensitivity")
+
 SWEEP = ["--param", "rewards.safety_base=-100:100:3", "--policy", "cegt,egt", "--runs", "3",
          "--duration", "1", "--scenario", "case1,case2", "--quiet"]
 
