@@ -60,7 +60,7 @@ from .policies.mixed import Mixed
 from .policies import nash, stackelberg
 from .policies.nash import Nash
 from .policies.stackelberg import Stackelberg
-from .random import Draws, Purpose
+from .random import Draws, Purpose, normal_rows, uniform_rows
 from .state import run_style
 from .storage import POOL
 
@@ -473,7 +473,7 @@ def _neighbours_py(P, w, k):
 _neighbours = _jit(_neighbours_py, _nrt=False)
 
 
-def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imitation_noise,
+def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imitation_noise,
                offsets, idm_c, mobil_c, g, nash_diag, stackelberg_diag):
     """3. Every vehicle's cooperation draw (eq. 13-15) and the decisions of the built-in drivers.
 
@@ -484,13 +484,13 @@ def _decide_py(P, w, k, codes, heads, runs, step, causal_noise, threshold, imita
     idm_c, mobil_c): v + a dt (policies.idm._acceleration) and MOBIL's lane-change requests
     (policies.idm._mobil_terms). Nash and Stackelberg (`g`, Games): their per-run deciders, the
     diagnostics of run b into nash_diag[b], stackelberg_diag[b]. Vehicles of outside drivers are
-    left to them.
+    left to them. `clock` (runs,): each run's step before this one (Loop.clock).
     """
     b_runs, n = w.x.shape
     nf = float(n)
     for b in range(b_runs):
-        s_coop = _run_stream(heads[0], runs[b], step + 1)
-        s_strategy = _run_stream(heads[1], runs[b], step + 1)
+        s_coop = _run_stream(heads[0], runs[b], clock[b] + 1)
+        s_strategy = _run_stream(heads[1], runs[b], clock[b] + 1)
         any_imitating, any_idm = False, False
         c_low, c_span = w.c_low[b], w.c_high[b] - w.c_low[b]
         for i in range(n):
@@ -629,14 +629,16 @@ def _speeds_and_collisions_py(P, w, k, f, fi, keys):
 _speeds_and_collisions = _jit(_speeds_and_collisions_py)
 
 
-def _reward_and_causal_py(P, w, k, f, row, step):
+def _reward_and_causal_py(P, w, k, f, row, clock):
     """5. The realised step reward (eq. 10-15) at the applied speeds, TTC (eq. 30), and the causal
-    module (eq. 3-9: Welford's co-moments, C_i, C_bar, E_causal); the per-run row (ROW_FIELDS)."""
+    module (eq. 3-9: Welford's co-moments, C_i, C_bar, E_causal); the per-run row (ROW_FIELDS).
+    `clock` (runs,): each run's step before this one."""
     b_runs, n = w.x.shape
     nf = float(n)
-    count_after = step + 1
     mom, v_new, gap, ldr = w.moments, k.v_new, k.gap, k.ldr
     for b in range(b_runs):
+        step = clock[b]
+        count_after = step + 1
         v_avg = _pairwise_sum(v_new[b], 0, n, k.stack, k.values) / nf
         for i in range(n):
             vn = v_new[b, i]
@@ -707,14 +709,14 @@ def _reward_and_causal_py(P, w, k, f, row, step):
 _reward_and_causal = _jit(_reward_and_causal_py, _nrt=False)
 
 
-def _lane_change_starts_py(P, w, k, heads, runs, step):
+def _lane_change_starts_py(P, w, k, heads, runs, clock):
     """6. Lane-change starts: the driver's own where it decides them (MOBIL; an outside driver's
     `lane_change`), else the gap-acceptance rule (docs/model.md, step 8): with probability
     R_lane, if both new gaps are >= max(d_safe, time_gap * v)."""
     b_runs, n = w.x.shape
     period, length = P.period, P.length
     for b in range(b_runs):
-        s_lane = _run_stream(heads[2], runs[b], step + 1)
+        s_lane = _run_stream(heads[2], runs[b], clock[b] + 1)
         e_lane, e_x, order, count = k.e_lane[b], k.e_x[b], k.order[b], k.count[b]
         for i in range(n):
             ln = k.ln[b, i]
@@ -788,41 +790,42 @@ _record = _jit(_record_py, _nrt=False)
 # ---------------------------------------------------------------- a block of steps, a half step
 
 
-def _steps_py(P, w, k, codes, heads, runs, first, keys, causal_noise, threshold,
+def _steps_py(P, w, k, codes, heads, runs, clock, keys, causal_noise, threshold,
               imitation_noise, offsets, path, idm_c, mobil_c, out_f, out_i, out_r, slots, at,
               ttc_threshold, v_sum, min_ttc, min_gap, below, any_below, imitation, evolutionary,
               events_vehicle, g, nash_diag, stackelberg_diag):
-    """Steps first + 1 .. first + len(slots) of a batch without outside drivers: each written to
-    out_f[slots[j]], out_i[slots[j]] and out_r[j] (the game drivers' diagnostics to
-    nash_diag[j], stackelberg_diag[j]), and added to the summaries' totals (metrics.Totals);
-    returns the contact keys. `at` holds the positions of v, ttc, gap (floats) and kind, events
-    (ints) in the fields."""
+    """Steps clock + 1 .. clock + len(slots) of a batch without outside drivers (`clock`, each
+    run's step, advanced in place): each written to out_f[slots[j]], out_i[slots[j]] and
+    out_r[j] (the game drivers' diagnostics to nash_diag[j], stackelberg_diag[j]), and added to
+    the summaries' totals (metrics.Totals); returns the contact keys. `at` holds the positions
+    of v, ttc, gap (floats) and kind, events (ints) in the fields."""
     for j in range(slots.size):
         f, fi = out_f[slots[j]], out_i[slots[j]]
-        step = first + j
         _move(P, w, k, path, f)
         _neighbours(P, w, k)
-        _decide(P, w, k, codes, heads, runs, step, causal_noise[j], threshold[j],
+        _decide(P, w, k, codes, heads, runs, clock, causal_noise[j], threshold[j],
                 imitation_noise[j], offsets, idm_c, mobil_c, g, nash_diag[j], stackelberg_diag[j])
         keys = _speeds_and_collisions(P, w, k, f, fi, keys)
-        _reward_and_causal(P, w, k, f, out_r[j], step)
-        _lane_change_starts(P, w, k, heads, runs, step)
+        _reward_and_causal(P, w, k, f, out_r[j], clock)
+        _lane_change_starts(P, w, k, heads, runs, clock)
         _record(P, w, k, f, fi)
         _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
                     min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
+        for b in range(clock.size):
+            clock[b] += 1
     return keys
 
 
 _steps = _jit(_steps_py)
 
 
-def _until_decision_py(P, w, k, codes, heads, runs, step, causal_noise, threshold,
+def _until_decision_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold,
                        imitation_noise, offsets, path, idm_c, mobil_c, f, g, nash_diag,
                        stackelberg_diag):
     """The first half of a step with outside drivers: phases 1-3 and their observation."""
     _move(P, w, k, path, f)
     _neighbours(P, w, k)
-    _decide(P, w, k, codes, heads, runs, step, causal_noise, threshold, imitation_noise, offsets,
+    _decide(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imitation_noise, offsets,
             idm_c, mobil_c, g, nash_diag, stackelberg_diag)
     _observe(w, k)
 
@@ -830,13 +833,14 @@ def _until_decision_py(P, w, k, codes, heads, runs, step, causal_noise, threshol
 _until_decision = _jit(_until_decision_py, _nrt=False)
 
 
-def _after_decision_py(P, w, k, heads, runs, step, keys, f, fi, row, at, ttc_threshold, v_sum,
+def _after_decision_py(P, w, k, heads, runs, clock, keys, f, fi, row, at, ttc_threshold, v_sum,
                        min_ttc, min_gap, below, any_below, imitation, evolutionary,
                        events_vehicle):
-    """The second half: phases 4-7 with the outside decisions in place; the new contact keys."""
+    """The second half: phases 4-7 with the outside decisions in place; the new contact keys
+    (`clock` is advanced by the caller)."""
     keys = _speeds_and_collisions(P, w, k, f, fi, keys)
-    _reward_and_causal(P, w, k, f, row, step)
-    _lane_change_starts(P, w, k, heads, runs, step)
+    _reward_and_causal(P, w, k, f, row, clock)
+    _lane_change_starts(P, w, k, heads, runs, clock)
     _record(P, w, k, f, fi)
     _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
                 min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
@@ -865,7 +869,10 @@ class Loop:
 
     `codes` (runs, vehicles) says who drives each vehicle (Drive); `outside` lists the drivers
     decided in Python, (name, policy, mask or None for every vehicle), in the order of the
-    policy's drivers.
+    policy's drivers. `clock` (runs,) is each run's step: all equal, or, when `state.step` is a
+    (runs,) array (the RL environments, whose rows restart one at a time: `restart`), a clock
+    per run, whose draws are those each run gets alone at its step (random.uniform_rows); then
+    `step_index` counts the steps the loop advanced.
     """
 
     def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state):
@@ -898,15 +905,21 @@ class Loop:
         self.work = work(b, n, int(config.road.n_lanes), self.offsets.size)
         self.games = games(config, self.codes, seed, runs)
         self.keys = np.zeros(0, dtype=np.int64)
-        self.step_index = state.step
+        self.per_run = np.ndim(state.step) > 0
+        self.clock = np.array(np.broadcast_to(state.step, (b,)), dtype=np.int64)
+        self.step_index = 0 if self.per_run else int(state.step)
         self.draws = None
         if self.outside:
             self.style = run_style(config, seed, runs)
-            w, k = self.world, self.work
-            self.views = {name: _read_only(a) for name, a in dict(
-                x=k.x_new, v=w.v, lane=k.ln, target_lane=w.target, desired_lane=w.desired,
-                leader=k.ldr, follower=k.flw, gap=k.gap, gap_behind=k.gap_b, v_leader=k.v_ldr,
-                previous_reward=w.reward, c_bar=w.c_bar, cooperation=k.coop).items()}
+            self.views = self._views()
+
+    def _views(self) -> dict[str, np.ndarray]:
+        """The outside drivers' Observation fields: read-only views of the working arrays."""
+        w, k = self.world, self.work
+        return {name: _read_only(a) for name, a in dict(
+            x=k.x_new, v=w.v, lane=k.ln, target_lane=w.target, desired_lane=w.desired,
+            leader=k.ldr, follower=k.flw, gap=k.gap, gap_behind=k.gap_b, v_leader=k.v_ldr,
+            previous_reward=w.reward, c_bar=w.c_bar, cooperation=k.coop).items()}
 
     @staticmethod
     def _plan(policy, shape):
@@ -929,6 +942,16 @@ class Loop:
         """(causal noise, imitation thresholds, imitation noise) of the next `count` steps."""
         c, (b, n) = self.config, self.world.x.shape
         steps = np.arange(self.step_index + 1, self.step_index + count + 1)
+        if self.per_run:  # one step (outside drivers), each run at its own clock
+            at = self.clock + 1
+            imitation_noise = normal_rows(self.seed, int(Purpose.IMITATION_NOISE), self.runs, at,
+                                          n)[None]
+            if not self.cegt:
+                return steps, np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), imitation_noise
+            causal_noise = normal_rows(self.seed, int(Purpose.CAUSAL_NOISE), self.runs, at, n)
+            u = uniform_rows(self.seed, int(Purpose.STRATEGY), self.runs, at, n)
+            threshold = kernels.imitation_threshold(u, c.causal.alpha, c.causal.beta)
+            return steps, causal_noise[None], threshold[None], imitation_noise
         if self.draws is None:  # the draws of a block, made in place (fresh memory costs faults)
             self.draws = POOL.take((3 if self.cegt else 1, BLOCK, b, n))
         imitation_noise = kernels.normal_grid(self.seed, int(Purpose.IMITATION_NOISE), self.runs,
@@ -957,7 +980,7 @@ class Loop:
         nash_diag, stackelberg_diag = self._game_rows(count)
         t = recorder.totals
         self.keys = _steps(self.params, self.world, self.work, self.codes, self.heads, self.runs,
-                           self.step_index, self.keys, causal_noise, threshold, imitation_noise,
+                           self.clock, self.keys, causal_noise, threshold, imitation_noise,
                            self.offsets, self.path, *self.idm_constants, recorder.floats,
                            recorder.ints, rows, slots, recorder.positions,
                            float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
@@ -1012,14 +1035,14 @@ class Loop:
         steps, causal_noise, threshold, imitation_noise = self._draws(1)
         slots = recorder.reserve(steps)
         f, fi = recorder.floats[slots[0]], recorder.ints[slots[0]]
-        step = self.step_index
         nash_diag, stackelberg_diag = self._game_rows(1)
-        _until_decision(self.params, w, k, self.codes, self.heads, self.runs, step,
+        _until_decision(self.params, w, k, self.codes, self.heads, self.runs, self.clock,
                         causal_noise[0], threshold[0], imitation_noise[0], self.offsets,
                         self.path, *self.idm_constants, f, self.games, nash_diag[0],
                         stackelberg_diag[0])
         obs = Observation(y=_read_only(f[F_Y]), style=self.style, influence=None, **self.views)
-        draws = Draws(self.seed, self.runs, n, step + 1)
+        draws = Draws(self.seed, self.runs, n, self.clock + 1 if self.per_run
+                      else self.step_index + 1)
         diagnostics = {key: value[0] for key, value in
                        self._game_diagnostics(nash_diag, stackelberg_diag).items()}
         for name, policy, mask in self.outside:
@@ -1040,17 +1063,55 @@ class Loop:
                             else key] = value
         rows = np.empty((1, len(ROW_FIELDS), b))
         t = recorder.totals
-        self.keys = _after_decision(self.params, w, k, self.heads, self.runs, step, self.keys, f,
-                                    fi, rows[0], recorder.positions,
+        self.keys = _after_decision(self.params, w, k, self.heads, self.runs, self.clock,
+                                    self.keys, f, fi, rows[0], recorder.positions,
                                     float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc,
                                     t.min_gap, t.below, t.any_below, t.imitation, t.evolutionary,
                                     t.events_vehicle)
+        self.clock += 1
         self.step_index += 1
         t.add_causal(f[F_A_CAUSAL])
         self._p_imitation(recorder, slots)
         row = dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True))
         row.update({key: np.asarray(value)[None] for key, value in diagnostics.items()})
         recorder.commit(steps, slots, row)
+
+    def restart(self, mask: np.ndarray, state, runs: np.ndarray, policy) -> None:
+        """Rows `mask` start again at their step 0 from `state` (their rows only, as from
+        simulate.start), as the runs `runs` (every row's, after the restart), driven as `policy`
+        (bound to the batch) says: their co-moments zeroed, their clock 0, their contacts
+        dropped (a clock per run only)."""
+        if not self.per_run:
+            raise RuntimeError("fused.Loop.restart: needs a clock per run (state.step (runs,))")
+        w, n = self.world, self.world.x.shape[1]
+        for name, value in (("x", state.x), ("v", state.v), ("lane", state.lane),
+                            ("target", state.target_lane), ("desired", state.desired_lane),
+                            ("elapsed", state.lc_elapsed), ("lane_changes", state.lane_changes),
+                            ("reward", state.reward), ("cum_reward", state.cum_reward),
+                            ("leader", state.leader), ("c_bar", state.c_bar),
+                            ("c_low", state.c_low), ("c_high", state.c_high),
+                            ("total_sum", state.total_reward_sum)):
+            getattr(w, name)[mask] = value
+        w.moments[:, mask] = 0.0
+        self.clock[mask] = 0
+        if self.keys.size:  # key (row * n + lo) * n + hi
+            self.keys = self.keys[~mask[self.keys // (n * n)]]
+        self.runs = np.ascontiguousarray(runs, dtype=np.int64)
+        self.rebind(policy)
+
+    def rebind(self, policy) -> None:
+        """Drive the batch as `policy` (bound to it) says from the next step: the codes, the
+        outside drivers and the game drivers' constants (their per-run style of `runs`)."""
+        self.codes, self.outside = self._plan(policy, self.world.x.shape)
+        is_cegt = self.codes == _CEGT
+        cegt = bool(is_cegt.any())
+        if cegt != self.cegt:
+            self.release()  # the draw buffer's shape follows `cegt`
+        self.cegt, self.cegt_mask = cegt, None if bool(is_cegt.all()) else is_cegt
+        self.games = games(self.config, self.codes, self.seed, self.runs)
+        if self.outside:
+            self.style = self.games.style
+            self.views = self._views()
 
     def release(self) -> None:
         """Give the draw buffer back (storage.POOL) once the batch is done: nothing outside the
