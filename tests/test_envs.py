@@ -341,3 +341,56 @@ def test_vector_render_gives_a_frame_per_env():
     frames = env.render()
     assert len(frames) == 2 and all(f.shape == (150, 600, 3) for f in frames)
     assert not np.array_equal(frames[0], frames[1])
+
+
+def _episode_steps(env_id, num_envs, config, actions, mode):
+    """Observations, rewards, terminated, truncated of a vector env rollout, its infos' speeds,
+    and the final engine state's arrays."""
+    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                       config=config, autoreset_mode=mode)
+    obs, _ = env.reset(seed=21)
+    out = [obs]
+    for a in actions:
+        obs, r, te, tr, info = env.step(a)
+        out += [obs, r, te, tr, info["speed"]]
+    world = env.unwrapped.core.world
+    s = world.state
+    out += [s.step, s.x, s.v, s.a, s.lane, s.target_lane, s.lc_elapsed, s.cum_reward, s.c_bar,
+            s.c_low, s.c_high, s.total_reward_sum, s.moments.m2_p, s.moments.c_pr,
+            s.contact_keys]
+    return out, world.compiled
+
+
+@pytest.mark.parametrize("env_id, config, mode, partial", [
+    ("cegt/Highway-v0", {**SMALL, "traffic": "cegt", "drivers": {"share": 0.5,
+                                                                 "background": "idm"}},
+     "SAME_STEP", True),
+    ("cegt/Case1-v0", {"reward_type": "paper", "traffic": "egt"}, "NEXT_STEP", True),
+    ("cegt/Highway-v0", {**SMALL, "traffic": "nash", "ego_driver": "stackelberg",
+                         "observation": {"type": "TimeToCollision"}}, "NEXT_STEP", False),
+    ("cegt/Ring-v0", {"duration": 4.0, "action": {"type": "ContinuousAction"},
+                      "simulation_frequency": 5}, "SAME_STEP", False),
+])
+def test_compiled_env_equals_the_numpy_env(monkeypatch, env_id, config, mode, partial):
+    """The envs stepped on the compiled phases (fused.Loop, a clock per row) give the bits of
+    the numpy step (simulate.step): observations, rewards, ends and the state, across partial
+    restarts (crashes) and whole ones."""
+    from cegt import fused
+
+    env = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point",
+                       config=config)
+    rng = np.random.default_rng(4)
+    space = env.single_action_space
+    if isinstance(space, gym.spaces.Discrete):
+        actions = rng.integers(0, space.n, size=(9, 3))
+        actions[:4, 1] = FASTER  # into the traffic: a crash, that row restarts alone
+    else:
+        actions = rng.uniform(-1, 1, size=(9, 3, space.shape[0]))
+    compiled, on = _episode_steps(env_id, 3, config, actions, mode)
+    monkeypatch.setattr(fused, "supports", lambda *args: False)
+    reference, off = _episode_steps(env_id, 3, config, actions, mode)
+    assert on and not off
+    assert (np.unique(compiled[-15]).size > 1) == partial  # rows at different clocks at the end
+    assert len(compiled) == len(reference)
+    for a, b in zip(compiled, reference, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -78,3 +78,29 @@ def test_agents_see_the_same_world():
     for agent, vehicle in (("av_2", 1), ("av_5", 4)):
         np.testing.assert_allclose(obs[agent][0, [1, 3]], [state.x[0, vehicle],
                                                            state.v[0, vehicle]], rtol=1e-6)
+
+
+def test_compiled_multi_agent_env_equals_the_numpy_env(monkeypatch):
+    """Agents removed and handed to the traffic (the compiled loop rebound mid-episode) give the
+    numpy step's bits."""
+    from cegt import fused
+
+    def episode():
+        env = parallel_env("cegt/Case1-v0", agents=[2, 4], config={"traffic": "cegt"})
+        obs, _ = env.reset(seed=0)
+        out, ended = [obs["av_2"]], 0
+        while env.agents:
+            obs, rewards, terminations, _, _ = env.step({a: FASTER for a in env.agents})
+            out += [np.array([rewards.get(a, np.nan) for a in ("av_2", "av_4")])]
+            out += [obs[a] for a in sorted(obs)]
+            ended += sum(terminations.values())
+        state = env.core.world.state
+        return out + [state.x, state.v, state.cum_reward, env.core.world.codes], ended
+
+    compiled, ended = episode()
+    monkeypatch.setattr(fused, "supports", lambda *args: False)
+    reference, _ = episode()
+    assert ended > 0  # an agent was removed (its vehicle handed to the traffic)
+    assert len(compiled) == len(reference)
+    for a, b in zip(compiled, reference, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -5,8 +5,11 @@ seed, so an episode is a pure function of (seed, env index, episode), whatever t
 The state is the engine's `State` with a clock per row (`step` (B,), `moments.n` (B, 1)), so
 one row can restart (`reset_rows`) while the others drive on, and each row sees the random numbers
 it would see alone (simulate.step). The agent's vehicle is driven by `Agent`, an outside driver
-placed in a `policies.mixed.Mixed` beside the traffic's drivers: the engine's external-driver path,
-one `simulate.step` call per engine step for the whole batch.
+placed in a `policies.mixed.Mixed` beside the traffic's drivers. Where `fused.supports` says so the
+batch lives in a `fused.Loop` with a clock per row: an engine step is its compiled phases around
+one `Agent.decide` call (the engine's outside-driver path), and what the env reads (the state,
+collisions, reward terms) comes from the loop's arrays and the step's recorded fields (`_Frame`);
+otherwise one `simulate.step` call per engine step, with the same bits (tests/test_envs.py).
 """
 
 from __future__ import annotations
@@ -15,13 +18,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .. import fused
 from ..causal import Moments
 from ..config import mixes
+from ..fused import FLOAT_FIELDS, INT_FIELDS
+from ..metrics import Totals
 from ..policies import registry
 from ..policies.base import Decision, DecisionKind, Observation
 from ..policies.mixed import Mixed, assignment, drivers_of
 from ..random import Draws
-from ..simulate import lateral, start, step
+from ..simulate import Recorder, lateral, start, step
 from ..state import State, run_style
 from .options import Options, run_index
 
@@ -49,6 +55,32 @@ class Agent:
         change = np.zeros(obs.shape, bool)
         change[:, self.egos] = self.change
         return Decision(target_speed=target, kind=DecisionKind.EXTERNAL, lane_change=change)
+
+
+# The recorded field of each paper reward term (observe.reward, options.PAPER_TERMS).
+TERM_FIELDS = {"safety": fused.F_SAFETY, "efficiency": fused.F_EFFICIENCY,
+               "cooperation": fused.F_COOPERATION, "causal": fused.F_A_CAUSAL,
+               "collision": fused.F_COLLISION}
+
+
+class _Frame:
+    """What fused.Loop records one engine step into (simulate.Recorder's interface): one slot of
+    the step's fields, read by the World before the next step; no kept steps, no per-step rows.
+    The totals are accumulated (the compiled step adds to them) but never summarised."""
+
+    positions = Recorder.positions
+    scratch_slot = 0  # every step goes to the scratch slot: none is kept
+
+    def __init__(self, config, shape: tuple[int, int]):
+        self.floats = np.zeros((1, len(FLOAT_FIELDS), *shape))
+        self.ints = np.zeros((1, len(INT_FIELDS), *shape), dtype=np.int64)
+        self.totals = Totals(shape, config.metrics.ttc_threshold, config.metrics.collision_count)
+
+    def reserve(self, steps: np.ndarray) -> np.ndarray:
+        return np.zeros(len(steps), dtype=np.int64)
+
+    def commit(self, steps, slots, rows) -> None:
+        pass
 
 
 @dataclass
@@ -82,7 +114,32 @@ class World:
         self.runs = run_index(self.env_index, self.episode)
         self.codes = np.zeros((rows, config.vehicles.n_vehicles), dtype=np.int64)
         self.style = np.zeros(rows)
-        self.state: State | None = None
+        self._state: State | None = None  # the numpy path's state
+        self.compiled = fused.supports(config, self.policy, None)
+        self.loop: fused.Loop | None = None  # the compiled path's batch
+        self.frame = _Frame(config, (rows, config.vehicles.n_vehicles)) if self.compiled \
+            else None
+        self._a = np.zeros((rows, config.vehicles.n_vehicles))  # m/s^2, the compiled path's a
+        self._view: State | None = None
+
+    @property
+    def state(self) -> State | None:
+        """The batch state now (None before the first reset); on the compiled path its arrays
+        are views of the loop's, valid until the next engine step or reset."""
+        if self.loop is None:
+            return self._state
+        if self._view is None:
+            loop, w = self.loop, self.loop.world
+            m = w.moments
+            moments = Moments(loop.clock[:, None], m[0], m[1], m[2], m[3], m[4], shift_p=m[5],
+                              shift_r=m[6])
+            self._view = State(
+                step=loop.clock, x=w.x, v=w.v, a=self._a, lane=w.lane, target_lane=w.target,
+                desired_lane=w.desired, lc_elapsed=w.elapsed, lane_changes=w.lane_changes,
+                reward=w.reward, cum_reward=w.cum_reward, leader=w.leader, moments=moments,
+                c_bar=w.c_bar, c_low=w.c_low, c_high=w.c_high, contact_keys=loop.keys,
+                total_reward_sum=w.total_sum)
+        return self._view
 
     # ------------------------------------------------------------ episodes
 
@@ -95,6 +152,7 @@ class World:
             mask = np.ones(self.rows, bool)
         elif self.state is not None:
             self.episode[mask] += 1
+        first = seed is not None or self.state is None
         self.runs = run_index(self.env_index, self.episode)
         runs = self.runs[mask]
         config = self.config
@@ -109,8 +167,19 @@ class World:
         codes[:, self.egos[self.released]] = 1
         self.codes[mask] = codes
         self.style[mask] = run_style(config, self.seed, runs)
-        self._bind()
-        self.state = self._scatter(fresh, mask)
+        self._bind(rebind=False)  # (the loop is rebound by restart, or built anew)
+        self._view = None
+        if not self.compiled:
+            self._state = self._scatter(fresh, mask)
+        elif first:  # a new batch: every row at its step 0, a clock per row
+            if self.loop is not None:
+                self.loop.release()
+            self.loop = fused.Loop(config, self.policy, self.seed, self.runs,
+                                   replace(fresh, step=np.zeros(self.rows, np.int64)))
+            self._a[:] = 0.0
+        else:
+            self.loop.restart(mask, fresh, self.runs, self.policy)
+            self._a[mask] = 0.0
 
     def release(self, agents: np.ndarray) -> None:
         """Hand the vehicles of `agents` (bool per agent) to the traffic's driver from now on
@@ -119,14 +188,16 @@ class World:
         self.codes[:, self.egos[agents]] = 1
         self._bind()
 
-    def _bind(self) -> None:
+    def _bind(self, rebind: bool = True) -> None:
         self.policy = replace(self.policy, masks=tuple(self.codes == j
                                                        for j in range(len(self.drivers))))
+        if rebind and self.loop is not None:
+            self.loop.rebind(self.policy)
 
     def _scatter(self, fresh: State, mask: np.ndarray) -> State:
         """The batch state with the rows of `mask` replaced by `fresh` (their step 0)."""
         b, n = self.rows, self.config.vehicles.n_vehicles
-        old = self.state
+        old = self._state
         if old is None:  # the first reset: every row, and a clock per row
             z = np.zeros((b, n))
             moments = Moments(np.zeros((b, 1), np.int64), z, z, z, z, z, shift_p=z, shift_r=z)
@@ -160,20 +231,33 @@ class World:
         lane, target_lane = state.lane[:, egos], state.target_lane[:, egos]
         wanted = np.clip(lane + change, 0, n_lanes - 1)
         starts = (change != 0) & (target_lane == lane) & (wanted != lane)
-        desired = np.array(state.desired_lane, copy=True)
-        desired[:, egos] = np.where(starts, wanted, target_lane)
-        state = replace(state, desired_lane=desired)
+        ego_desired = np.where(starts, wanted, target_lane)
         self.agent.target, self.agent.relative = np.asarray(target, float), relative
         terms = self.options.reward["paper_terms"]
         crashed = np.zeros(starts.shape, bool)
         paper = np.zeros(starts.shape)
+        if self.loop is not None:
+            self.loop.world.desired[:, egos] = ego_desired
+            floats, ints = self.frame.floats[0], self.frame.ints[0]
+            self._view = None
+            for frame in range(self.options.frames):
+                self.agent.change = starts if frame == 0 else np.zeros(starts.shape, bool)
+                self.loop.advance(self.frame, 1)
+                crashed |= ints[fused.I_IN_COLLISION][:, egos] != 0
+                for name in terms:
+                    paper += floats[TERM_FIELDS[name]][:, egos]
+            self._a[:] = floats[fused.F_A]
+            return Frames(crashed=crashed, paper=paper)
+        desired = np.array(state.desired_lane, copy=True)
+        desired[:, egos] = ego_desired
+        state = replace(state, desired_lane=desired)
         for frame in range(self.options.frames):
             self.agent.change = starts if frame == 0 else np.zeros(starts.shape, bool)
             state, rec = step(self.config, self.policy, state, self.seed, self.runs, self.style)
             crashed |= rec.in_collision[:, egos]
             for name in terms:
                 paper += np.broadcast_to(rec.terms[name], state.shape)[:, egos]
-        self.state = state
+        self._state = state
         return Frames(crashed=crashed, paper=paper)
 
     def lateral(self):
