@@ -346,6 +346,8 @@ def test_vector_render_gives_a_frame_per_env():
 def _episode_steps(env_id, num_envs, config, actions, mode):
     """Observations, rewards, terminated, truncated of a vector env rollout, its infos' speeds,
     and the final engine state's arrays."""
+    from cegt.simulate import lateral
+
     env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
                        config=config, autoreset_mode=mode)
     obs, _ = env.reset(seed=21)
@@ -355,6 +357,8 @@ def _episode_steps(env_id, num_envs, config, actions, mode):
         out += [obs, r, te, tr, info["speed"]]
     world = env.unwrapped.core.world
     s = world.state
+    y, vy, _ = lateral(world.config, s.lane, s.target_lane, s.lc_elapsed)
+    out += [*world.lateral(), y, vy]  # the env's (changing vehicles only) and the engine's
     out += [s.step, s.x, s.v, s.a, s.lane, s.target_lane, s.lc_elapsed, s.cum_reward, s.c_bar,
             s.c_low, s.c_high, s.total_reward_sum, s.moments.m2_p, s.moments.c_pr,
             s.contact_keys]

@@ -64,13 +64,21 @@ def cegt_seconds(envs: int, steps: int, traffic: str = "cegt") -> float:
 
 
 def engine_seconds(envs: int, steps: int, traffic: str = "cegt") -> float:
-    """Seconds of the engine steps of `steps` env steps on the vector env's batch, no env layer."""
+    """Seconds of the engine steps of `steps` env steps on the vector env's batch, no env layer:
+    the World's compiled loop (fused.Loop, the agent an outside driver), or the numpy step where
+    the World runs on it."""
     from .simulate import step
 
     env = _vector(envs, traffic)
     rng = np.random.default_rng(0)
     env.step(rng.integers(0, 5, envs))
     world = env.unwrapped.core.world
+    if world.loop is not None:
+        world.loop.advance(world.frame, 1)
+        start = time.perf_counter()
+        for _ in range(steps * FRAMES):
+            world.loop.advance(world.frame, 1)
+        return time.perf_counter() - start
     state = world.state
     state, _ = step(world.config, world.policy, state, world.seed, world.runs, world.style)
     start = time.perf_counter()

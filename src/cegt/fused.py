@@ -60,7 +60,9 @@ from .policies.mixed import Mixed
 from .policies import nash, stackelberg
 from .policies.nash import Nash
 from .policies.stackelberg import Stackelberg
-from .random import Draws, Purpose, normal_rows, uniform_rows
+from .random import Draws, Purpose
+from .random import _normal_rows_compiled as _normal_rows
+from .random import _uniform_rows_compiled as _uniform_rows
 from .state import run_style
 from .storage import POOL
 
@@ -908,6 +910,8 @@ class Loop:
         self.per_run = np.ndim(state.step) > 0
         self.clock = np.array(np.broadcast_to(state.step, (b,)), dtype=np.int64)
         self.step_index = 0 if self.per_run else int(state.step)
+        self.row_heads = tuple(kernels.stream_head(seed, p) for p in (
+            Purpose.IMITATION_NOISE, Purpose.CAUSAL_NOISE, Purpose.STRATEGY))
         self.draws = None
         if self.outside:
             self.style = run_style(config, seed, runs)
@@ -943,15 +947,16 @@ class Loop:
         c, (b, n) = self.config, self.world.x.shape
         steps = np.arange(self.step_index + 1, self.step_index + count + 1)
         if self.per_run:  # one step (outside drivers), each run at its own clock
-            at = self.clock + 1
-            imitation_noise = normal_rows(self.seed, int(Purpose.IMITATION_NOISE), self.runs, at,
-                                          n)[None]
+            if self.draws is None:
+                self.draws = POOL.take((3 if self.cegt else 1, 1, b, n))
+            at, heads, d = self.clock + 1, self.row_heads, self.draws
+            _normal_rows(heads[0], self.runs, at, n, d[0, 0])  # random.normal_rows
             if not self.cegt:
-                return steps, np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), imitation_noise
-            causal_noise = normal_rows(self.seed, int(Purpose.CAUSAL_NOISE), self.runs, at, n)
-            u = uniform_rows(self.seed, int(Purpose.STRATEGY), self.runs, at, n)
-            threshold = kernels.imitation_threshold(u, c.causal.alpha, c.causal.beta)
-            return steps, causal_noise[None], threshold[None], imitation_noise
+                return steps, np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), d[0]
+            _normal_rows(heads[1], self.runs, at, n, d[1, 0])
+            _uniform_rows(heads[2], self.runs, at, n, 0, d[2, 0])
+            threshold = kernels.imitation_threshold(d[2], c.causal.alpha, c.causal.beta)
+            return steps, d[1], threshold, d[0]
         if self.draws is None:  # the draws of a block, made in place (fresh memory costs faults)
             self.draws = POOL.take((3 if self.cegt else 1, BLOCK, b, n))
         imitation_noise = kernels.normal_grid(self.seed, int(Purpose.IMITATION_NOISE), self.runs,

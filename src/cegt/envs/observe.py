@@ -42,6 +42,11 @@ def ttc_bins(options: Options) -> int:
     return max(1, int(options.observation["horizon"] * options.policy_frequency))
 
 
+def _clip(a: np.ndarray) -> np.ndarray:
+    """np.clip(a, -1, 1): the max, then the min, as numpy's clip."""
+    return np.minimum(np.maximum(a, -1.0), 1.0)
+
+
 def _dx(world: World, x: np.ndarray) -> np.ndarray:
     """(rows, agents, vehicles): longitudinal distance (m) from each agent to every vehicle,
     signed; along the ring on one."""
@@ -100,8 +105,8 @@ def kinematics(world: World) -> np.ndarray:
         if obs["normalize"] and name in obs["features_range"]:
             lo_hi = obs["features_range"][name]
             own, others = lmap(own, lo_hi, (-1.0, 1.0)), lmap(others, lo_hi, (-1.0, 1.0))
-            if obs["clip"]:
-                own, others = np.clip(own, -1, 1), np.clip(others, -1, 1)
+            if obs["clip"]:  # np.clip's arithmetic, without its per-call overhead
+                own, others = _clip(own), _clip(others)
         rows[:, :, 0, j] = own
         rows[:, :, 1:1 + order.shape[2], j] = np.where(present, others, 0.0)
     return rows.astype(np.float32)

@@ -22,12 +22,13 @@ from .. import fused
 from ..causal import Moments
 from ..config import mixes
 from ..fused import FLOAT_FIELDS, INT_FIELDS
+from ..lanechange import lateral_offset
 from ..metrics import Totals
 from ..policies import registry
 from ..policies.base import Decision, DecisionKind, Observation
 from ..policies.mixed import Mixed, assignment, drivers_of
 from ..random import Draws
-from ..simulate import Recorder, lateral, start, step
+from ..simulate import Recorder, start, step
 from ..state import State, run_style
 from .options import Options, run_index
 
@@ -47,6 +48,7 @@ class Agent:
         self.target = np.zeros((rows, len(egos)))
         self.relative = False
         self.change = np.zeros((rows, len(egos)), bool)
+        self._fields: tuple[np.ndarray, ...] | None = None  # kind, a_causal, p_imitation
 
     def decide(self, obs: Observation, draws: Draws) -> Decision:
         target = np.array(obs.v, dtype=float, copy=True)
@@ -54,7 +56,13 @@ class Agent:
         target[:, self.egos] = own
         change = np.zeros(obs.shape, bool)
         change[:, self.egos] = self.change
-        return Decision(target_speed=target, kind=DecisionKind.EXTERNAL, lane_change=change)
+        if self._fields is None or self._fields[0].shape != obs.shape:
+            # Whole arrays (never written), so policies.base.complete has nothing to broadcast.
+            self._fields = (np.full(obs.shape, DecisionKind.EXTERNAL, np.int8),
+                            np.zeros(obs.shape), np.full(obs.shape, np.nan))
+        kind, a_causal, p_imitation = self._fields
+        return Decision(target_speed=target, kind=kind, a_causal=a_causal,
+                        p_imitation=p_imitation, lane_change=change)
 
 
 # The recorded field of each paper reward term (observe.reward, options.PAPER_TERMS).
@@ -233,7 +241,9 @@ class World:
         starts = (change != 0) & (target_lane == lane) & (wanted != lane)
         ego_desired = np.where(starts, wanted, target_lane)
         self.agent.target, self.agent.relative = np.asarray(target, float), relative
-        terms = self.options.reward["paper_terms"]
+        # The paper's terms are summed only where the reward is theirs (observe.reward).
+        terms = self.options.reward["paper_terms"] if self.options.reward["type"] == "paper" \
+            else ()
         crashed = np.zeros(starts.shape, bool)
         paper = np.zeros(starts.shape)
         if self.loop is not None:
@@ -261,7 +271,14 @@ class World:
         return Frames(crashed=crashed, paper=paper)
 
     def lateral(self):
-        """(y, vy) of every vehicle in the current state (eq. 28)."""
-        s = self.state
-        y, vy, _ = lateral(self.config, s.lane, s.target_lane, s.lc_elapsed)
+        """(y, vy) of every vehicle in the current state (eq. 28): simulate.lateral's, computed
+        for the vehicles changing lanes only (the others are at lane * lane_width, vy 0)."""
+        s, width = self.state, self.config.road.lane_width
+        y, vy = s.lane * width, np.zeros(s.shape)
+        moving = ~np.isnan(s.lc_elapsed)
+        if moving.any():
+            offset, vy[moving], _ = lateral_offset(s.lc_elapsed[moving],
+                                                   self.config.lane_change.duration,
+                                                   (s.target_lane - s.lane)[moving] * width)
+            y[moving] = y[moving] + offset
         return y, vy
