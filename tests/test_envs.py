@@ -370,6 +370,7 @@ def _episode_steps(env_id, num_envs, config, actions, mode):
                                                                  "background": "idm"}},
      "SAME_STEP", True),
     ("cegt/Case1-v0", {"reward_type": "paper", "traffic": "egt"}, "NEXT_STEP", True),
+    ("cegt/Case1-v0", {"traffic": "stackelberg"}, "SAME_STEP", True),  # styles of restarts
     ("cegt/Highway-v0", {**SMALL, "traffic": "nash", "ego_driver": "stackelberg",
                          "observation": {"type": "TimeToCollision"}}, "NEXT_STEP", False),
     ("cegt/Ring-v0", {"duration": 4.0, "action": {"type": "ContinuousAction"},

@@ -1102,7 +1102,15 @@ class Loop:
         if self.keys.size:  # key (row * n + lo) * n + hi
             self.keys = self.keys[~mask[self.keys // (n * n)]]
         self.runs = np.ascontiguousarray(runs, dtype=np.int64)
-        self.rebind(policy)
+        codes, outside = self._plan(policy, w.x.shape)
+        if not np.array_equal(codes, self.codes):
+            self.rebind(policy)
+            return
+        self.outside = outside  # the same drivers: only the restarted rows' styles are new
+        style = run_style(self.config, self.seed, self.runs[mask])
+        self.games.style[mask] = style
+        if self.outside:
+            self.style[mask] = style
 
     def rebind(self, policy) -> None:
         """Drive the batch as `policy` (bound to it) says from the next step: the codes, the
