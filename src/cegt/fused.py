@@ -832,6 +832,36 @@ _record = _jit(_record_py, _nrt=False)
 # ---------------------------------------------------------------- a block of steps, a half step
 
 
+def _until_decision_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold,
+                       imitation_noise, offsets, path, idm_c, mobil_c, f, g, nash_diag,
+                       stackelberg_diag):
+    """The first half of a step: phases 1-3 (with outside drivers, then their observation)."""
+    _move(P, w, k, path, f)
+    _neighbours(P, w, k)
+    _decide(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imitation_noise, offsets,
+            idm_c, mobil_c, g, nash_diag, stackelberg_diag)
+
+
+_until_decision = _jit(_until_decision_py, _nrt=False)
+
+
+def _after_decision_py(P, w, k, heads, runs, clock, keys, f, fi, row, at, ttc_threshold, v_sum,
+                       min_ttc, min_gap, below, any_below, imitation, evolutionary,
+                       events_vehicle):
+    """The second half: phases 4-7 with every decision in place; the new contact keys (`clock`
+    is advanced by the caller)."""
+    keys = _speeds_and_collisions(P, w, k, f, fi, keys)
+    _reward_and_causal(P, w, k, f, row, clock)
+    _lane_change_starts(P, w, k, heads, runs, clock)
+    _record(P, w, k, f, fi)
+    _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
+                min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
+    return keys
+
+
+_after_decision = _jit(_after_decision_py)
+
+
 def _steps_py(P, w, k, codes, heads, runs, clock, keys, causal_noise, threshold,
               imitation_noise, offsets, path, idm_c, mobil_c, out_f, out_i, out_r, slots, at,
               ttc_threshold, v_sum, min_ttc, min_gap, below, any_below, imitation, evolutionary,
@@ -843,53 +873,18 @@ def _steps_py(P, w, k, codes, heads, runs, clock, keys, causal_noise, threshold,
     of v, ttc, gap (floats) and kind, events (ints) in the fields."""
     for j in range(slots.size):
         f, fi = out_f[slots[j]], out_i[slots[j]]
-        _move(P, w, k, path, f)
-        _neighbours(P, w, k)
-        _decide(P, w, k, codes, heads, runs, clock, causal_noise[j], threshold[j],
-                imitation_noise[j], offsets, idm_c, mobil_c, g, nash_diag[j], stackelberg_diag[j])
-        keys = _speeds_and_collisions(P, w, k, f, fi, keys)
-        _reward_and_causal(P, w, k, f, out_r[j], clock)
-        _lane_change_starts(P, w, k, heads, runs, clock)
-        _record(P, w, k, f, fi)
-        _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
-                    min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
+        _until_decision(P, w, k, codes, heads, runs, clock, causal_noise[j], threshold[j],
+                        imitation_noise[j], offsets, path, idm_c, mobil_c, f, g, nash_diag[j],
+                        stackelberg_diag[j])
+        keys = _after_decision(P, w, k, heads, runs, clock, keys, f, fi, out_r[j], at,
+                               ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
+                               imitation, evolutionary, events_vehicle)
         for b in range(clock.size):
             clock[b] += 1
     return keys
 
 
 _steps = _jit(_steps_py)
-
-
-def _until_decision_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold,
-                       imitation_noise, offsets, path, idm_c, mobil_c, f, g, nash_diag,
-                       stackelberg_diag):
-    """The first half of a step with outside drivers: phases 1-3 and their observation."""
-    _move(P, w, k, path, f)
-    _neighbours(P, w, k)
-    _decide(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imitation_noise, offsets,
-            idm_c, mobil_c, g, nash_diag, stackelberg_diag)
-    _observe(w, k)
-
-
-_until_decision = _jit(_until_decision_py, _nrt=False)
-
-
-def _after_decision_py(P, w, k, heads, runs, clock, keys, f, fi, row, at, ttc_threshold, v_sum,
-                       min_ttc, min_gap, below, any_below, imitation, evolutionary,
-                       events_vehicle):
-    """The second half: phases 4-7 with the outside decisions in place; the new contact keys
-    (`clock` is advanced by the caller)."""
-    keys = _speeds_and_collisions(P, w, k, f, fi, keys)
-    _reward_and_causal(P, w, k, f, row, clock)
-    _lane_change_starts(P, w, k, heads, runs, clock)
-    _record(P, w, k, f, fi)
-    _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
-                min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
-    return keys
-
-
-_after_decision = _jit(_after_decision_py)
 
 
 # ---------------------------------------------------------------- the batch
@@ -1080,6 +1075,7 @@ class Loop:
                         causal_noise[0], threshold[0], imitation_noise[0], self.offsets,
                         self.path, *self.idm_constants, f, self.games, nash_diag[0],
                         stackelberg_diag[0])
+        _observe(w, k)
         # Copies, as the numpy step hands out: a driver may keep or write its observation.
         obs = Observation(y=f[F_Y].copy(), style=self.style.copy(), influence=None,
                           **{name: a.copy() for name, a in self.seen.items()})
