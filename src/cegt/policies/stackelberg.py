@@ -94,6 +94,27 @@ def lattice(config: Config) -> tuple[np.ndarray, np.ndarray, int]:
     return shifts, k, k_max
 
 
+def _fold_column_py(gap_row, eff_row, ft, j, top, best):
+    """Fold follower trial j (speed ft) into every leader trial's running maximum: the cell of
+    leader trial p is gap_row[p] + ft * eff_row[p], kept (with j) where strictly greater.
+
+    A separate helper on contiguous views, with both old values loaded before the selects, so
+    that the loop over p compiles to plain vector loads and stores: indexing the tables at
+    p + offset (a signed index numba must wrap) and a store only on the taken branch compiled to
+    scalar gathers and masked stores, three quarters of the decider's time (AMD Zen).
+    """
+    for p in range(top.size):
+        x = gap_row[p] + ft * eff_row[p]
+        t = top[p]
+        b = best[p]
+        take = x > t
+        top[p] = x if take else t
+        best[p] = j if take else b
+
+
+_fold_column = kernels._jit(_fold_column_py, _nrt=False, inline="always")
+
+
 def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shifts,
                   k, k_max, rank, direct, c, t_gap, t_eff, u, scratch, reaction):
     """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
@@ -144,14 +165,9 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     for j in range(size):
         if not feasible[f, j]:
             continue  # -inf never wins (all -inf: argmax 0, which `best` holds)
-        ft = trials[f, j]
         q = k[j] + k_max
         at_gap = 2 * k_max - q  # t_gap[p + at_gap] = T_gap of (trial at p, trial j)
-        for p in range(size):
-            x = t_gap[p + at_gap] + ft * t_eff[p + q]
-            take = x > top[p]
-            top[p] = x if take else top[p]
-            best[p] = j if take else best[p]
+        _fold_column(t_gap[at_gap:at_gap + size], t_eff[q:q + size], trials[f, j], j, top, best)
     for p in range(size):
         reaction[rank[p]] = best[p]
 
