@@ -98,18 +98,21 @@ def _fold_column_py(gap_row, eff_row, ft, j, top, best):
     """Fold follower trial j (speed ft) into every leader trial's running maximum: the cell of
     leader trial p is gap_row[p] + ft * eff_row[p], kept (with j) where strictly greater.
 
-    A separate helper on contiguous views, with both old values loaded before the selects, so
-    that the loop over p compiles to plain vector loads and stores: indexing the tables at
-    p + offset (a signed index numba must wrap) and a store only on the taken branch compiled to
-    scalar gathers and masked stores, three quarters of the decider's time (AMD Zen).
+    Written so that the loop over p compiles to plain vector loads and stores (AVX2): contiguous
+    views, as indexing the tables at p + offset (a signed index numba must wrap) compiled to
+    scalar gathers; and no branch, as numba's `a if c else b` before a store compiled to masked
+    stores (vmaskmovpd, slow on AMD Zen). best moves by integer arithmetic, exact; top is only
+    ever compared (x > top), and fmax(x, t) compares as "x if x > t else t" does: t is never
+    NaN (it starts at -inf and takes only values greater than itself), fmax drops a NaN x as
+    the strict test does, and where x == t the two differ at most in the sign of a zero, which
+    no comparison sees.
     """
     for p in range(top.size):
         x = gap_row[p] + ft * eff_row[p]
         t = top[p]
         b = best[p]
-        take = x > t
-        top[p] = x if take else t
-        best[p] = j if take else b
+        top[p] = np.fmax(x, t)
+        best[p] = b + (j - b) * (x > t)
 
 
 _fold_column = kernels._jit(_fold_column_py, _nrt=False, inline="always")
