@@ -94,6 +94,30 @@ def lattice(config: Config) -> tuple[np.ndarray, np.ndarray, int]:
     return shifts, k, k_max
 
 
+def _fold_column_py(gap_row, eff_row, ft, j, top, best):
+    """Fold follower trial j (speed ft) into every leader trial's running maximum: the cell of
+    leader trial p is gap_row[p] + ft * eff_row[p], kept (with j) where strictly greater.
+
+    Written so that the loop over p compiles to plain vector loads and stores (AVX2): contiguous
+    views, as indexing the tables at p + offset (a signed index numba must wrap) compiled to
+    scalar gathers; and no branch, as numba's `a if c else b` before a store compiled to masked
+    stores (vmaskmovpd, slow on AMD Zen). best moves by integer arithmetic, exact; top is only
+    ever compared (x > top), and fmax(x, t) compares as "x if x > t else t" does: t is never
+    NaN (it starts at -inf and takes only values greater than itself), fmax drops a NaN x as
+    the strict test does, and where x == t the two differ at most in the sign of a zero, which
+    no comparison sees.
+    """
+    for p in range(top.size):
+        x = gap_row[p] + ft * eff_row[p]
+        t = top[p]
+        b = best[p]
+        top[p] = np.fmax(x, t)
+        best[p] = b + (j - b) * (x > t)
+
+
+_fold_column = kernels._jit(_fold_column_py, _nrt=False, inline="always")
+
+
 def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shifts,
                   k, k_max, rank, direct, c, t_gap, t_eff, u, scratch, reaction):
     """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
@@ -144,14 +168,9 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     for j in range(size):
         if not feasible[f, j]:
             continue  # -inf never wins (all -inf: argmax 0, which `best` holds)
-        ft = trials[f, j]
         q = k[j] + k_max
         at_gap = 2 * k_max - q  # t_gap[p + at_gap] = T_gap of (trial at p, trial j)
-        for p in range(size):
-            x = t_gap[p + at_gap] + ft * t_eff[p + q]
-            take = x > top[p]
-            top[p] = x if take else top[p]
-            best[p] = j if take else best[p]
+        _fold_column(t_gap[at_gap:at_gap + size], t_eff[q:q + size], trials[f, j], j, top, best)
     for p in range(size):
         reaction[rank[p]] = best[p]
 
