@@ -136,11 +136,12 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     f_gap = gap[f]
     follows_me = leader[f] == i
     total = (rest + v_i) + v_f
+    stalled = False  # some mean speed on the lattice <= 0 (`|`, not `or`: no branch a shift)
     for m in range(shifts.size):
         v_avg = (total + shifts[m]) / n
         t_eff[m] = v_avg
-        direct = direct or v_avg <= 0
-    direct = direct or not follows_me
+        stalled = stalled | (v_avg <= 0)
+    direct = direct or stalled or not follows_me
     if direct:
         for a in range(size):
             lead = trials[i, a]
