@@ -25,27 +25,47 @@ from .random import (  # noqa: F401  (the compiled draws live with the numpy one
 )
 
 
-def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
-                   penalty, d_safe, length, v_min, v_max, score):
-    """One vehicle's best trial speed (eq. 23-25): the loop form of policies.cegt.mutate.
+def _trial_score_py(t, d, finite, rest, ex, n, safety_base, efficiency_base, penalty, reach,
+                    length, v_min, v_max):
+    """The score of trial speed t scored at the gap d (eq. 11, 12, 32 and the constant terms ex;
+    -inf for an infeasible trial, eq. 24): the one form the compiled trial choices share
+    (`_best_trial`, policies.predict._best_trial_ahead), the operations of
+    policies.cegt.score_trials in its order."""
+    s = safety_base / max(d, 1.0) if finite else 0.0
+    v_avg = (rest + t) / n
+    e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
+    c = penalty if d + length < reach else 0.0
+    return (s + e + c + ex) if (t >= v_min and t <= v_max) else -np.inf
 
-    The trial loop is branch-free (infeasible trials are masked to -inf afterwards) so that the
-    compiler vectorises it; the first maximum wins, as numpy's argmax. `score` is scratch space.
-    """
-    finite = np.isfinite(g)
-    for k in range(offsets.size):
-        t = vi + offsets[k]
-        d = g + (vl - t) * horizon
-        s = safety_base / max(d, 1.0) if finite else 0.0
-        v_avg = (rest + t) / n
-        e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
-        c = penalty if d + length < d_safe else 0.0
-        score[k] = (s + e + c + ex) if (t >= v_min and t <= v_max) else -np.inf
+
+_trial_score = _jit(_trial_score_py, inline="always")
+
+
+def _first_best_py(vi, offsets, score):
+    """vi + the offset of the first maximum of `score` (numpy's argmax tie rule, eq. 25)."""
     best = 0
     for k in range(1, offsets.size):
         if score[k] > score[best]:
             best = k
     return vi + offsets[best]
+
+
+_first_best = _jit(_first_best_py, inline="always")
+
+
+def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
+                   penalty, d_safe, length, v_min, v_max, score):
+    """One vehicle's best trial speed (eq. 23-25): the loop form of policies.cegt.mutate.
+
+    The trial loop is branch-free (infeasible trials are masked to -inf) so that the compiler
+    vectorises it; the first maximum wins, as numpy's argmax. `score` is scratch space.
+    """
+    finite = np.isfinite(g)
+    for k in range(offsets.size):
+        t = vi + offsets[k]
+        score[k] = _trial_score(t, g + (vl - t) * horizon, finite, rest, ex, n, safety_base,
+                                efficiency_base, penalty, d_safe, length, v_min, v_max)
+    return _first_best(vi, offsets, score)
 
 
 _best_trial = _jit(_best_trial_py, _nrt=False)

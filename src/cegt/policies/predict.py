@@ -167,17 +167,10 @@ def _best_trial_ahead_py(vi, g, means, rest, ex, offsets, n, horizon, steps, saf
     finite = np.isfinite(g)
     for k in range(offsets.size):
         t = vi + offsets[k]
-        d = _scored_gap(g, means, t, horizon, steps)
-        s = safety_base / max(d, 1.0) if finite else 0.0
-        v_avg = (rest + t) / n
-        e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
-        c = penalty if d + length < reach else 0.0
-        score[k] = (s + e + c + ex) if (t >= v_min and t <= v_max) else -np.inf
-    best = 0
-    for k in range(1, offsets.size):
-        if score[k] > score[best]:
-            best = k
-    return vi + offsets[best]
+        score[k] = kernels._trial_score(t, _scored_gap(g, means, t, horizon, steps), finite,
+                                        rest, ex, n, safety_base, efficiency_base, penalty,
+                                        reach, length, v_min, v_max)
+    return kernels._first_best(vi, offsets, score)
 
 
 _best_trial_ahead = kernels._jit(_best_trial_ahead_py, _nrt=False)
