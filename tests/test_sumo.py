@@ -60,11 +60,12 @@ class PiecewiseSpeeds:
                         a_causal=np.zeros((b, n)), p_imitation=np.full((b, n), np.nan))
 
 
-def _bridge_batch(config, policy, tmp_path, ssm=False, ssm_threshold=None, name="piecewise"):
+def _bridge_batch(config, policy, tmp_path, ssm=False, ssm_threshold=None, name="piecewise",
+                  compiled=True):
     from cegt.sumo.bridge import Options, Timing, load_libsumo, run_batch
 
     ls, home = load_libsumo()
-    options = Options(ssm=ssm, ssm_threshold=ssm_threshold)
+    options = Options(ssm=ssm, ssm_threshold=ssm_threshold, compiled=compiled)
     runs = np.arange(config.run.runs)
     batch, columns, _ = run_batch(ls, home, config, name, policy, runs, tmp_path / name, options,
                                   Timing())
@@ -115,6 +116,67 @@ def test_single_lane_edges_give_the_same_runs(tmp_path, monkeypatch):
     for key in ("sumo_collisions", "sumo_collision_events", "sumo_contact_steps"):
         np.testing.assert_array_equal(split_columns[key], whole_columns[key])
     assert split_columns["sumo_max_lateral_error"].max() < 1e-6
+
+
+def _same_batches(a, b):
+    """Two BatchResults equal to the bit (NaN where NaN), every table and summary."""
+    for part in ("trajectories", "steps", "run_summary", "vehicle_summary"):
+        mine, theirs = getattr(a, part), getattr(b, part)
+        assert sorted(mine) == sorted(theirs), part
+        for key in mine:
+            np.testing.assert_array_equal(mine[key], theirs[key], err_msg=f"{part}.{key}")
+
+
+@needs_sumo
+@pytest.mark.parametrize("scenario, name, overrides", [
+    ("case1", "cegt", []),
+    ("case2", "cegt", ["lane_change.probability=1.0", "lane_change.time_gap=0"]),
+    ("case2", "idm", []),
+    ("case2", "piecewise", ["lane_change.probability=1.0", "lane_change.time_gap=0"]),
+    ("case2", "sumo-krauss", []),
+])
+def test_compiled_bridge_equals_the_numpy_bridge(tmp_path, monkeypatch, scenario, name,
+                                                 overrides):
+    """SUMO moving the vehicles, the engine's compiled phases (positions given, fused.Move) do the
+    rest of each step bit for bit as its numpy step (simulate.step with `advance`) does: every
+    table, SUMO's verdicts and its kinematic checks; lane changes through moveToXY included, and
+    SUMO's own drivers (an outside driver whose lanes SUMO sets)."""
+    from cegt import fused
+    from cegt.policies import make_policy
+    from cegt.sumo import bridge
+
+    config = resolve_config(scenario, runs=1 if name.startswith("sumo-") else 3, seed=6,
+                            duration=6.0, overrides=overrides)
+    policy = (None if name.startswith("sumo-") else
+              PiecewiseSpeeds(config, hold=1.5) if name == "piecewise" else
+              make_policy(name, config))
+    calls = {"advance": 0, "move": 0}
+    for hook in calls:
+        original = getattr(bridge.Session, hook)
+
+        def counted(self, *args, hook=hook, original=original):
+            calls[hook] += 1
+            return original(self, *args)
+        monkeypatch.setattr(bridge.Session, hook, counted)
+    numpy_batch, numpy_columns, _ = _bridge_batch(config, policy, tmp_path / "numpy", name=name,
+                                                  compiled=False)
+    # The numpy step calls `advance`, which moves through `move`, every step.
+    assert calls == {"advance": config.n_steps, "move": config.n_steps}
+    compiled_batch, compiled_columns, _ = _bridge_batch(config, policy, tmp_path / "fused",
+                                                        name=name)
+    assert calls == {"advance": config.n_steps, "move": 2 * config.n_steps}  # no `advance`
+    driver = bridge.SumoDriver(name) if policy is None else policy
+    assert fused.supports(config, driver, lambda s: s, lambda *a: None)
+    _same_batches(numpy_batch, compiled_batch)
+    assert sorted(numpy_columns) == sorted(compiled_columns)
+    for key, value in numpy_columns.items():
+        np.testing.assert_array_equal(value, compiled_columns[key], err_msg=key)
+    if "lane_change.probability=1.0" in overrides:
+        assert compiled_batch.trajectories["changing_lane"].any()  # moveToXY was exercised
+    if policy is None:
+        assert (compiled_batch.trajectories["lane_changes"][-1] > 0).any()  # SUMO's own changes
+    else:
+        assert numpy_columns["sumo_max_position_error"].max() < 1e-6
 
 
 # ---------------------------------------------------------------- (2) the judges agree
@@ -331,13 +393,14 @@ def test_a_vehicle_leaving_sumo_is_one_message(tmp_path, monkeypatch):
     the bridge says which vehicle left instead of showing libsumo's exception."""
     from cegt.sumo import bridge
 
-    advance = bridge.Session._advance
+    move, steps = bridge.Session._move, []
 
-    def removing(self, state):
-        if state.step == 3:
+    def removing(self, *arrays):
+        steps.append(len(steps))
+        if len(steps) == 3:
             self.ls.vehicle.remove(self.ids[1])
-        return advance(self, state)
-    monkeypatch.setattr(bridge.Session, "_advance", removing)
+        return move(self, *arrays)
+    monkeypatch.setattr(bridge.Session, "_move", removing)
     config = resolve_config("case1", runs=2, duration=1.0)
     with pytest.raises(sumo.SumoError, match=r"1 vehicle\(s\) left SUMO's road \(e.g. r0.2\)"):
         _bridge_batch(config, PiecewiseSpeeds(config), tmp_path)

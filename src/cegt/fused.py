@@ -30,11 +30,14 @@ all, or a `policies.mixed.Mixed` of several. Without outside drivers a block of 
 is one compiled call (`_steps`); with some, every step is two compiled calls (`_until_decision`,
 `_after_decision`) around one `decide` call per outside driver on the whole batch, whose
 observation is a set of copies of the working arrays (a driver may keep or change them).
+An outside integrator (the SUMO bridge: SUMO moves the vehicles) is a Python call before each
+step (`Move`, `Loop._moved`) that writes x(t+1) where eq. 1 would (`Params.given`); phases 1-7
+then run on those positions, one step a call.
 
 What depends on the draws alone is made for a block of steps beforehand: the normal draws
 (kernels.normal_grid) and the imitation thresholds on A_causal (causal.imitation_threshold, the
 form of eq. 17 both paths decide with); the recorded P_imitation (numpy's tanh) is made
-afterwards. Used when the kernels are on, the motion is the engine's own (not SUMO's), the causal
+afterwards. Used when the kernels are on, the motion is the engine's own or a `Move`'s, the causal
 window never wraps within the run and no reading switch is set (`supports`); everything else
 takes `simulate.step`. Nash and Stackelberg decide through their per-run deciders
 (policies/nash.py, stackelberg.py: `_play`), the same functions their numpy `decide` loops over.
@@ -43,7 +46,7 @@ takes `simulate.step`. Nash and Stackelberg decide through their per-run decider
 from __future__ import annotations
 
 from enum import IntEnum
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -132,10 +135,11 @@ def _drivers(policy) -> tuple:
     return policy.policies if isinstance(policy, Mixed) else (policy,)
 
 
-def supports(config: Config, policy, advance) -> bool:
-    """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
+def supports(config: Config, policy, advance, move=None) -> bool:
+    """Whether the compiled step reproduces `simulate.step` for this policy and configuration
+    (an outside integrator `advance` only with its array form `move`, Move)."""
     window = config.causal.window
-    return (kernels.enabled() and advance is None
+    return (kernels.enabled() and (advance is None or move is not None)
             and all(drive_of(p) is not None for p in _drivers(policy))
             and (window == 0 or window > config.n_steps) and not readings_set(config))
 
@@ -174,6 +178,15 @@ class Params(NamedTuple):
     period: float  # m, ring circumference (inf on an open road)
     done_at: float  # s, a lane change is done when its elapsed time reaches this
     periodic: int  # 1 on a ring road
+    given: int = 0  # 1: x(t+1) comes from an outside integrator (Move), written before _move
+
+
+# An outside integrator (the SUMO bridge) on the compiled step's arrays, called before each step:
+# (x, v, lane, target, lc_elapsed, lane_changes) at t -> x(t+1) written into `out` (Work.x_new),
+# in place of eq. 1; one that changes lanes itself (SUMO's drivers) overwrites lane, target,
+# lc_elapsed and lane_changes in place, as `simulate.step`'s `advance` returns them.
+Move = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                 np.ndarray], None]
 
 
 def params(config: Config) -> Params:
@@ -429,9 +442,10 @@ _vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, 
 
 
 def _move_py(P, w, k, path, f):
-    """1. Kinematics (eq. 1) with the pass-through net (dynamics.prevent_pass_through), lane
-    changes advanced (simulate.advance_lane_changes) and the lateral motion (eq. 28,
-    simulate.lateral) into f[F_Y], f[F_VY], f[F_AY]."""
+    """1. Kinematics (eq. 1; with P.given, x(t+1) already in k.x_new from an outside integrator)
+    with the pass-through net (dynamics.prevent_pass_through), lane changes advanced
+    (simulate.advance_lane_changes) and the lateral motion (eq. 28, simulate.lateral) into
+    f[F_Y], f[F_VY], f[F_AY]."""
     pos_c, vel_c, acc_c = path
     b_runs, n = w.x.shape
     x, v, leader, target, lane, elapsed = w.x, w.v, w.leader, w.target, w.lane, w.elapsed
@@ -439,7 +453,8 @@ def _move_py(P, w, k, path, f):
     for b in range(b_runs):
         has_leader = False
         for i in range(n):
-            x_new[b, i] = x[b, i] + v[b, i] * P.dt
+            if not P.given:
+                x_new[b, i] = x[b, i] + v[b, i] * P.dt
             has_leader = has_leader or leader[b, i] >= 0
         if has_leader:
             if P.periodic:
@@ -906,15 +921,16 @@ class Loop:
     `step_index` counts the steps the loop advanced.
     """
 
-    def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state):
-        self.config, self.seed, self.runs = config, seed, runs
+    def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state,
+                 move: Move | None = None):
+        self.config, self.seed, self.runs, self.move = config, seed, runs, move
         b, n = state.shape
         self.codes, self.outside = self._plan(policy, (b, n))
         is_cegt = self.codes == _CEGT
         self.cegt = bool(is_cegt.any())  # A_causal and the imitation thresholds are drawn
         self.cegt_mask = None if bool(is_cegt.all()) else is_cegt  # None: every vehicle
         self.idm_constants = idm_constants(config.idm), mobil_constants(config.mobil)
-        self.params = params(config)
+        self.params = params(config) if move is None else params(config)._replace(given=1)
         self.heads = np.array([kernels.stream_head(seed, p) for p in
                                (Purpose.COOPERATION, Purpose.STRATEGY, Purpose.LANE_CHANGE)])
         ev = config.evolution
@@ -1003,11 +1019,16 @@ class Loop:
 
     def advance(self, recorder, count: int) -> None:
         """Advance `count` steps, recording them through `recorder`: in one compiled call, or,
-        with outside drivers, step by step (`_step_outside`)."""
+        with outside drivers, step by step (`_step_outside`); with an outside integrator
+        (`move`), one step a call, moved by it first (`_moved`)."""
+        if self.move is not None and count != 1:
+            raise ValueError("fused.Loop.advance: one step a call with an outside integrator")
         if self.outside:
             for _ in range(count):
+                self._moved()
                 self._step_outside(recorder)
             return
+        self._moved()
         c, b = self.config, self.world.x.shape[0]
         steps, causal_noise, threshold, imitation_noise = self._draws(count)
         slots = recorder.reserve(steps)
@@ -1026,6 +1047,13 @@ class Loop:
         row = dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True))
         row.update(self._game_diagnostics(nash_diag, stackelberg_diag))
         recorder.commit(steps, slots, row)
+
+    def _moved(self) -> None:
+        """x(t+1) from the outside integrator into Work.x_new, before the step's phases (and,
+        when it changes lanes itself, the lane fields of the World)."""
+        if self.move is not None:
+            w = self.world
+            self.move(w.x, w.v, w.lane, w.target, w.elapsed, w.lane_changes, self.work.x_new)
 
     def _game_rows(self, count: int) -> tuple[np.ndarray, np.ndarray]:
         """The per-run diagnostics the game deciders write for `count` steps, (count, runs, k)."""

@@ -30,10 +30,16 @@ from .storage import POOL
 
 def advance_lane_changes(state: State, dt: float, duration: float):
     """(lane, target_lane, lc_elapsed) after dt more seconds; finished changes land in the target."""
-    elapsed = state.lc_elapsed + dt
-    done = state.changing & (elapsed >= duration - 1e-9)
-    lane = np.where(done, state.target_lane, state.lane)
-    return lane, state.target_lane, np.where(done | ~state.changing, np.nan, elapsed)
+    return advance_lanes(state.lane, state.target_lane, state.lc_elapsed, dt, duration)
+
+
+def advance_lanes(lane: np.ndarray, target: np.ndarray, lc_elapsed: np.ndarray, dt: float,
+                  duration: float):
+    """`advance_lane_changes` on the lane arrays themselves (an outside integrator has no State)."""
+    changing = target != lane
+    elapsed = lc_elapsed + dt
+    done = changing & (elapsed >= duration - 1e-9)
+    return np.where(done, target, lane), target, np.where(done | ~changing, np.nan, elapsed)
 
 
 def lateral(config: Config, lane: np.ndarray, target: np.ndarray, elapsed: np.ndarray):
@@ -71,6 +77,7 @@ def gap_acceptance(config: Config, x: np.ndarray, v: np.ndarray, lane: np.ndarra
 
 
 Advance = Callable[[State], State]  # an external integrator: state at t -> state moved to t+1
+Move = fused.Move  # the same integrator on the compiled step's arrays (see fused.Move)
 
 
 @dataclass(frozen=True)
@@ -477,10 +484,13 @@ def start(config: Config, seed: int, runs: np.ndarray) -> tuple[State, Neighbour
 def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                    on_step: Callable[[], None] | None = None,
                    advance: Advance | None = None, sink: Sink | None = None,
-                   initial: State | None = None, correct: Advance | None = None) -> BatchResult:
+                   initial: State | None = None, correct: Advance | None = None,
+                   move: Move | None = None) -> BatchResult:
     """Simulate the given global run indices together, recording as `config.run` says.
 
-    `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. Where
+    `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. `move`,
+    given with it, is the same integrator on the compiled step's arrays (fused.Move): then the
+    compiled phases run the batch too, a step at a time, with the same bits. Where
     `fused.supports` says so (CEGT, EGT, IDM and outside drivers, alone or mixed per vehicle, on
     the engine's own motion) the compiled phases run the batch (`fused.Loop`), with the same
     bits; everything else takes `step`. `sink` (see Recorder) receives the kept trajectory blocks
@@ -506,12 +516,13 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                      "colliding_pairs": np.zeros(b, np.int64),
                      "collision_events": np.zeros(b, np.int64)},
                  _snapshot(state, nb, y, vy, ay, None))
-    if initial is None and correct is None and fused.supports(config, policy, advance):
-        loop = fused.Loop(config, policy, seed, runs, state)
+    if initial is None and correct is None and fused.supports(config, policy, advance, move):
+        loop = fused.Loop(config, policy, seed, runs, state, move)
         c_bar = np.zeros(b)  # C_bar of the step before the block
         while loop.step_index < config.n_steps:
-            # With outside drivers a step at a time (each decided in Python between two halves).
-            count = 1 if loop.outside else recorder.room(
+            # With outside drivers a step at a time (each decided in Python between two halves),
+            # and with an outside integrator (which moves the vehicles before each step).
+            count = 1 if loop.outside or move is not None else recorder.room(
                 loop.step_index + 1, min(fused.BLOCK, config.n_steps - loop.step_index))
             loop.advance(recorder, count)
             if loop.cegt and not loop.outside:  # (with outside drivers: added step by step)

@@ -40,7 +40,7 @@ from ..policies import REGISTRY, Decision, DecisionKind, Observation, Policy, ma
 from ..policies.registry import resolve as resolve_driver
 from ..random import Draws
 from ..results import TABLES, Results, concat, tables, version, write_manifest, write_text
-from ..simulate import advance_lane_changes, lateral, simulate_batch
+from ..simulate import advance_lanes, lateral, simulate_batch
 from ..state import State, initial_state
 from . import outputs
 from .extra import INSTALL_HINT, SumoError, SumoUnavailable
@@ -109,6 +109,7 @@ class Options:
     ssm_range: float = 50.0  # m, SSM detection range (SUMO's default)
     ssm_threshold: float | None = None  # s, TTC below which SSM logs an encounter; None: metrics'
     batch_size: int | None = None  # runs per SUMO simulation; None: all runs together
+    compiled: bool = True  # the engine's compiled phases (fused) where they run; False: numpy step
 
 
 @dataclass
@@ -368,7 +369,8 @@ class Session:
             self.events[row] += 1
         self.contact = now
 
-    def _command(self, state: State) -> np.ndarray:
+    def _command(self, v: np.ndarray, lane: np.ndarray, target: np.ndarray,
+                 elapsed: np.ndarray) -> np.ndarray:
         """Set v(t) for every vehicle whose speed changed; place lane changers on the path.
 
         Returns y(t+1) of every vehicle relative to its road (the lane centre unless changing).
@@ -376,21 +378,25 @@ class Session:
         cfg = self.config
         dt = cfg.dynamics.dt
         w = cfg.road.lane_width
-        v = state.v.reshape(-1)
-        if state.changing.any():
-            lane, target, elapsed = advance_lane_changes(state, dt, cfg.lane_change.duration)
-            y_next, _, _ = lateral(cfg, lane, target, elapsed)
-            y_now, _, _ = lateral(cfg, state.lane, state.target_lane, state.lc_elapsed)
+        v = v.reshape(-1)
+        if (target != lane).any():
+            lane_next, target_next, elapsed_next = advance_lanes(lane, target, elapsed, dt,
+                                                                 cfg.lane_change.duration)
+            y_next, _, _ = lateral(cfg, lane_next, target_next, elapsed_next)
+            y_now, _, _ = lateral(cfg, lane, target, elapsed)
             moving = (y_next != y_now).reshape(-1)
         else:  # nobody is changing lanes: every vehicle stays on its lane's centre
-            y_next, moving = state.lane * w, None
+            y_next, moving = lane * w, None
         # A speed set through TraCI holds until changed: command only the speeds that changed
         # (and those of vehicles placed by moveToXY this step).
         changed = v != self.commanded
         if moving is not None:
             changed |= moving
         changed = np.flatnonzero(changed)
-        if changed.size:
+        if changed.size == v.size:  # (most steps of most drivers: no fancy indexing then)
+            deque(map(self.calls.set_speed, self.ids, v.tolist()), maxlen=0)
+            self.commanded[:] = v
+        elif changed.size:
             deque(map(self.calls.set_speed, self.id_array[changed].tolist(),
                       v[changed].tolist()), maxlen=0)
             self.commanded[changed] = v[changed]
@@ -408,9 +414,26 @@ class Session:
         return y_next
 
     def advance(self, state: State) -> State:
-        """Eq. 1 done by SUMO: the state with SUMO's x(t+1) (and its lanes when SUMO drives)."""
+        """Eq. 1 done by SUMO (`simulate.step`'s hook): the state with SUMO's x(t+1), and its
+        lanes when SUMO drives (the array form of `move`)."""
+        x = np.empty(self.shape)
+        if self.driver is None:
+            self.move(state.x, state.v, state.lane, state.target_lane, state.lc_elapsed,
+                      state.lane_changes, x)
+            return dataclasses.replace(state, x=x)
+        lane, target = state.lane.copy(), state.target_lane.copy()
+        elapsed, changes = state.lc_elapsed.copy(), state.lane_changes.copy()
+        self.move(state.x, state.v, lane, target, elapsed, changes, x)
+        return dataclasses.replace(state, x=x, lane=lane, target_lane=target, lc_elapsed=elapsed,
+                                   lane_changes=changes)
+
+    def move(self, x: np.ndarray, v: np.ndarray, lane: np.ndarray, target: np.ndarray,
+             elapsed: np.ndarray, lane_changes: np.ndarray, out: np.ndarray) -> None:
+        """Eq. 1 done by SUMO on the state's arrays at t (`fused.Move`, the compiled phases' hook):
+        SUMO's x(t+1) into `out`; when SUMO drives, its lanes into lane and target (lc_elapsed
+        NaN, lane_changes counting SUMO's changes), in place."""
         try:
-            return self._advance(state)
+            self._move(x, v, lane, target, elapsed, lane_changes, out)
         except self.ls.TraCIException:
             gone = sorted(set(self.ids) - set(self.ls.vehicle.getIDList()))
             if not gone:
@@ -419,12 +442,12 @@ class Session:
             raise SumoError(f"{len(gone)} vehicle(s) left SUMO's road (e.g. {', '.join(gone[:3])}"
                             "); the road is too short for this run") from None
 
-    def _advance(self, state: State) -> State:
+    def _move(self, x, v, lane, target, elapsed, lane_changes, out) -> None:
         cfg = self.config
         dt = cfg.dynamics.dt
         b, n = self.shape
         t0 = time.perf_counter()
-        y_next = self._command(state) if self.driver is None else None
+        y_next = self._command(v, lane, target, elapsed) if self.driver is None else None
         t1 = time.perf_counter()
         self.ls.simulationStep()
         t2 = time.perf_counter()
@@ -432,23 +455,23 @@ class Session:
         self.timing.sumo_step += t2 - t1
         pos, speed, lane_now = self._read()
         self.x_front = pos[:, 0]
-        x = (pos[:, 0] - self.half).reshape(b, n)
+        np.subtract(pos[:, 0].reshape(b, n), self.half, out=out)
         y_sumo = pos[:, 1].reshape(b, n) - self.road_y[:, None]
-        predicted = state.x + state.v * dt  # eq. 1
+        predicted = x + v * dt  # eq. 1
         self.position_error = np.maximum(self.position_error,
-                                         np.abs(x - predicted).max(axis=1))
+                                         np.abs(out - predicted).max(axis=1))
         if self.driver is None:
             self.lateral_error = np.maximum(self.lateral_error,
                                             np.abs(y_sumo - y_next).max(axis=1))
-            return dataclasses.replace(state, x=x)
+            return
         lane_now = lane_now.reshape(b, n)
         self.driver.speed = speed.reshape(b, n)
         y_lane = lane_now * cfg.road.lane_width
         self.lateral_error = np.maximum(self.lateral_error, np.abs(y_sumo - y_lane).max(axis=1))
-        changed = lane_now != state.lane
-        return dataclasses.replace(state, x=x, lane=lane_now, target_lane=lane_now.copy(),
-                                   lc_elapsed=np.full((b, n), np.nan),
-                                   lane_changes=state.lane_changes + changed)
+        lane_changes += lane_now != lane
+        lane[...] = lane_now
+        target[...] = lane_now
+        elapsed[...] = np.nan
 
     # -- verdicts
 
@@ -506,20 +529,26 @@ def single_lane_edges(sumo_drives: bool, state0: State) -> bool:
     return not sumo_drives and bool((state0.desired_lane == state0.lane).all())
 
 
-def warm_up(config: Config, policy: Policy | SumoDriver, seed: int, runs: np.ndarray) -> None:
+def warm_up(config: Config, policy: Policy | SumoDriver, seed: int, runs: np.ndarray,
+            compiled: bool = True) -> None:
     """One engine-only step of the first run, so that numba compiles (or loads from its cache) the
     engine's kernels during setup and not inside the timed step loop; the result is discarded.
 
-    It goes through the same path as the bridge's steps (an external integrator, here eq. 1 itself),
-    not the compiled whole-step loop the engine takes when it integrates alone.
+    It goes through the same path as the bridge's steps (an external integrator, here eq. 1 itself:
+    the compiled phases with positions given, or the numpy step when not `compiled`).
     """
     one = validate(dataclasses.replace(
         config, dynamics=dataclasses.replace(config.dynamics, duration=config.dynamics.dt)))
     if isinstance(policy, SumoDriver):
         policy = SumoDriver(policy.name, initial_state(config, seed, runs[:1]).v)
     dt = config.dynamics.dt
+
+    def move(x, v, lane, target, elapsed, lane_changes, out):
+        np.add(x, v * dt, out=out)
+
     simulate_batch(one, policy, seed, runs[:1],
-                   advance=lambda s: dataclasses.replace(s, x=s.x + s.v * dt))
+                   advance=lambda s: dataclasses.replace(s, x=s.x + s.v * dt),
+                   move=move if compiled else None)
 
 
 def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, runs: np.ndarray,
@@ -544,13 +573,14 @@ def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, r
     engine_config = driven_config(config) if policy is None else config
     cmd = sumo_command(home, net, routes, folder, config, options, sumo_seed(seed, runs))
     session = Session(ls, cmd, config, name, lay, state0, ids, folder, timing, driver)
-    warm_up(engine_config, driver if policy is None else policy, seed, runs)
+    warm_up(engine_config, driver if policy is None else policy, seed, runs, options.compiled)
     try:
         session.start()
         start = time.perf_counter()
         timing.setup += start - t_setup
         batch = simulate_batch(engine_config, driver if policy is None else policy, seed, runs,
-                               on_step, advance=session.advance)
+                               on_step, advance=session.advance,
+                               move=session.move if options.compiled else None)
         timing.total += time.perf_counter() - start
     except (ls.TraCIException, ls.FatalTraCIError) as err:
         detail = _last_errors(folder / "sumo.log")
