@@ -1020,28 +1020,29 @@ class Loop:
     def advance(self, recorder, count: int) -> None:
         """Advance `count` steps, recording them through `recorder`: in one compiled call, or,
         with outside drivers, step by step (`_step_outside`); with an outside integrator
-        (`move`), one step a call, moved by it first (`_moved`)."""
-        if self.move is not None and count != 1:
-            raise ValueError("fused.Loop.advance: one step a call with an outside integrator")
+        (`move`), one compiled call a step, each after its move (`_moved`), the draws and the
+        commit still made once for the `count` steps."""
         if self.outside:
             for _ in range(count):
                 self._moved()
                 self._step_outside(recorder)
             return
-        self._moved()
         c, b = self.config, self.world.x.shape[0]
         steps, causal_noise, threshold, imitation_noise = self._draws(count)
         slots = recorder.reserve(steps)
         rows = np.empty((count, len(ROW_FIELDS), b))
         nash_diag, stackelberg_diag = self._game_rows(count)
         t = recorder.totals
-        self.keys = _steps(self.params, self.world, self.work, self.codes, self.heads, self.runs,
-                           self.clock, self.keys, causal_noise, threshold, imitation_noise,
-                           self.offsets, self.path, *self.idm_constants, recorder.floats,
-                           recorder.ints, rows, slots, recorder.positions,
-                           float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
-                           t.any_below, t.imitation, t.evolutionary, t.events_vehicle,
-                           self.games, nash_diag, stackelberg_diag)
+        for j, k in [(0, count)] if self.move is None else [(j, j + 1) for j in range(count)]:
+            self._moved()
+            self.keys = _steps(self.params, self.world, self.work, self.codes, self.heads,
+                               self.runs, self.clock, self.keys, causal_noise[j:k], threshold[j:k],
+                               imitation_noise[j:k], self.offsets, self.path, *self.idm_constants,
+                               recorder.floats, recorder.ints, rows[j:k], slots[j:k],
+                               recorder.positions, float(c.metrics.ttc_threshold), t.v_sum,
+                               t.min_ttc, t.min_gap, t.below, t.any_below, t.imitation,
+                               t.evolutionary, t.events_vehicle, self.games, nash_diag[j:k],
+                               stackelberg_diag[j:k])
         self.step_index += count
         self._p_imitation(recorder, slots)
         row = dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True))

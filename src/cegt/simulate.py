@@ -520,9 +520,8 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
         loop = fused.Loop(config, policy, seed, runs, state, move)
         c_bar = np.zeros(b)  # C_bar of the step before the block
         while loop.step_index < config.n_steps:
-            # With outside drivers a step at a time (each decided in Python between two halves),
-            # and with an outside integrator (which moves the vehicles before each step).
-            count = 1 if loop.outside or move is not None else recorder.room(
+            # With outside drivers a step at a time (each decided in Python between two halves).
+            count = 1 if loop.outside else recorder.room(
                 loop.step_index + 1, min(fused.BLOCK, config.n_steps - loop.step_index))
             loop.advance(recorder, count)
             if loop.cegt and not loop.outside:  # (with outside drivers: added step by step)
