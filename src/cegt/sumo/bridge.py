@@ -44,7 +44,8 @@ from ..simulate import advance_lanes, lateral, simulate_batch
 from ..state import State, initial_state
 from . import outputs
 from .extra import INSTALL_HINT, SumoError, SumoUnavailable
-from .network import DRIVERS, Layout, build_network, layout, vehicle_ids, write_routes
+from .network import (DRIVERS, Layout, build_network, build_networks, layout, vehicle_ids,
+                      write_routes)
 
 SPEED_MODE_OFF = 32  # all speed checks off (safe speed, accel/decel bounds, right of way)
 LANE_CHANGE_MODE_OFF = 0  # no lane change of SUMO's own; lateral motion comes from the engine
@@ -529,6 +530,13 @@ def single_lane_edges(sumo_drives: bool, state0: State) -> bool:
     return not sumo_drives and bool((state0.desired_lane == state0.lane).all())
 
 
+def batch_layout(config: Config, seed: int, runs: np.ndarray,
+                 sumo_drives: bool) -> tuple[State, Layout]:
+    """The initial state of a batch of runs and the layout of its roads."""
+    state0 = initial_state(config, seed, runs)
+    return state0, layout(config, state0.x, lane_edges=single_lane_edges(sumo_drives, state0))
+
+
 def warm_up(config: Config, policy: Policy | SumoDriver, seed: int, runs: np.ndarray,
             compiled: bool = True) -> None:
     """One engine-only step of the first run, so that numba compiles (or loads from its cache) the
@@ -554,18 +562,18 @@ def warm_up(config: Config, policy: Policy | SumoDriver, seed: int, runs: np.nda
 def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, runs: np.ndarray,
               folder: Path, options: Options, timing: Timing,
               on_step: Callable[[], None] | None = None,
-              networks: dict[tuple[str, str], Path] | None = None):
+              networks: dict[tuple[str, str], Path] | None = None, warm: bool = True):
     """Simulate one batch of runs in one SUMO simulation: (BatchResult, SUMO's per-run columns).
 
     `policy` is an engine policy, or None for SUMO's driver `name` (one of DRIVERS). `networks`
-    holds the networks already built (see `network.build_network`).
+    holds the networks already built (see `network.build_network`). `warm`: warm the engine's
+    kernels up first (`warm_up`; a later batch of the same policy finds them compiled).
     """
     t_setup = time.perf_counter()
     folder.mkdir(parents=True, exist_ok=True)
     seed = config.run.seed
-    state0 = initial_state(config, seed, runs)
+    state0, lay = batch_layout(config, seed, runs, policy is None)
     b, n = state0.shape
-    lay = layout(config, state0.x, lane_edges=single_lane_edges(policy is None, state0))
     ids = vehicle_ids(b, n)
     net = build_network(config, lay, folder, home, networks)
     routes = write_routes(config, lay, ids, state0.x, state0.v, state0.lane, name, folder)
@@ -573,7 +581,8 @@ def run_batch(ls, home: str, config: Config, name: str, policy: Policy | None, r
     engine_config = driven_config(config) if policy is None else config
     cmd = sumo_command(home, net, routes, folder, config, options, sumo_seed(seed, runs))
     session = Session(ls, cmd, config, name, lay, state0, ids, folder, timing, driver)
-    warm_up(engine_config, driver if policy is None else policy, seed, runs, options.compiled)
+    if warm:
+        warm_up(engine_config, driver if policy is None else policy, seed, runs, options.compiled)
     try:
         session.start()
         start = time.perf_counter()
@@ -632,13 +641,19 @@ def simulate_sumo(config: Config, policies: Iterable[str], out: str | Path,
         base = files / folder_name(name)
         if base.exists():
             shutil.rmtree(base)
+        folders = [base if len(chunks) == 1 else base / (
+            f"run{chunk[0]}" if policy is None else f"batch{k}") for k, chunk in enumerate(chunks)]
         timing, commands = Timing(), []
-        for k, chunk in enumerate(chunks):
-            folder = base if len(chunks) == 1 else base / (
-                f"run{chunk[0]}" if policy is None else f"batch{k}")
+        if len(chunks) > 1:  # every simulation's roads at once (netconverts side by side)
+            t_build = time.perf_counter()
+            roads = [batch_layout(config, config.run.seed, chunk, policy is None)[1]
+                     for chunk in chunks]
+            build_networks(config, list(zip(roads, folders, strict=True)), home, networks)
+            timing.setup += time.perf_counter() - t_build
+        for k, (chunk, folder) in enumerate(zip(chunks, folders, strict=True)):
             on_step = None if progress is None else (lambda c=chunk: progress(len(c) * n))
             batch, columns, cmd = run_batch(ls, home, config, name, policy, chunk, folder, options,
-                                            timing, on_step, networks)
+                                            timing, on_step, networks, warm=k == 0)
             part = tables(config, name, batch, config.run.seed, names)
             for key, value in columns.items():
                 part["runs"][key] = value

@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import subprocess
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -31,7 +33,6 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ..config import Config
-from ..results import write_text
 from .extra import SumoError
 
 PITCH_MARGIN = 50.0  # m of empty space between the roads of two runs
@@ -110,9 +111,16 @@ def write_plain(lay: Layout, folder: Path, speed: float) -> tuple[Path, Path]:
     nodes.append("</nodes>")
     edges.append("</edges>")
     node_file, edge_file = folder / "nodes.nod.xml", folder / "edges.edg.xml"
-    write_text(node_file, "\n".join(nodes) + "\n")
-    write_text(edge_file, "\n".join(edges) + "\n")
+    write_input(node_file, "\n".join(nodes) + "\n")
+    write_input(edge_file, "\n".join(edges) + "\n")
     return node_file, edge_file
+
+
+def write_input(path: Path, text: str) -> None:
+    """One of SUMO's input files, written plainly (no fsync, no rename, unlike the results'
+    files): every run writes it anew right before netconvert or SUMO reads it, and a folder is
+    complete only once its manifest is written; four fsyncs a run were a tenth of a small run."""
+    path.write_text(text, encoding="utf-8")
 
 
 def build_network(config: Config, lay: Layout, folder: Path, sumo_home: str,
@@ -120,35 +128,69 @@ def build_network(config: Config, lay: Layout, folder: Path, sumo_home: str,
     """Write the plain XML and run netconvert; SumoError with netconvert's message on failure.
 
     `built` maps the plain XML of networks built before (nodes, edges) to their file: a network
-    met again is copied instead of rebuilt (netconvert takes about 0.1 s to start), so that the
+    met again is copied instead of rebuilt (netconvert takes 0.1-0.3 s to start), so that the
     policies of one `simulate_sumo` call, which drive on the same roads, build each road once. The
     copy's header comment still names the input files of the folder it was first built in.
     """
-    folder.mkdir(parents=True, exist_ok=True)
-    # The lane speed limit is v_max: SUMO's own drivers then aim for the same top speed as ours.
-    node_file, edge_file = write_plain(lay, folder, max(config.dynamics.v_max, 0.1))
-    net = folder / "net.net.xml"
-    key = (node_file.read_text(encoding="utf-8"), edge_file.read_text(encoding="utf-8"))
-    if built is not None and key in built and built[key].is_file():
-        write_text(net, built[key].read_text(encoding="utf-8"))
-        return net
+    return build_networks(config, [(lay, folder)], sumo_home, built)[0]
+
+
+def build_networks(config: Config, jobs: list[tuple[Layout, Path]], sumo_home: str,
+                   built: dict[tuple[str, str], Path] | None = None,
+                   workers: int | None = None) -> list[Path]:
+    """`build_network` for each (layout, folder) of `jobs`, the netconverts of distinct networks
+    run side by side (at most `workers` at once; default: the CPUs this process may use).
+
+    A netconvert is mostly its own start-up, so SUMO's drivers, which need one road per run
+    (one simulation each), had one start-up after another; their networks are built together
+    before the runs. Each network is the same file as when built alone.
+    """
+    built = {} if built is None else built
+    wanted, todo = [], {}
+    for lay, folder in jobs:
+        folder.mkdir(parents=True, exist_ok=True)
+        # The lane speed limit is v_max: SUMO's own drivers then aim for the same top speed.
+        node_file, edge_file = write_plain(lay, folder, max(config.dynamics.v_max, 0.1))
+        net = folder / "net.net.xml"
+        key = (node_file.read_text(encoding="utf-8"), edge_file.read_text(encoding="utf-8"))
+        wanted.append((key, net))
+        if not (key in built and built[key].is_file()) and key not in todo:
+            todo[key] = (node_file, edge_file, net)
+    if todo:
+        workers = workers or len(os.sched_getaffinity(0))
+        with ThreadPoolExecutor(max_workers=max(1, min(workers, len(todo)))) as pool:
+            failures = [f for f in pool.map(lambda job: _netconvert(sumo_home, *job),
+                                            todo.values()) if f]
+        if failures:
+            raise SumoError(failures[0])
+        built.update({key: net for key, (_, _, net) in todo.items()})
+    for key, net in wanted:
+        if built[key] != net:
+            shutil.copyfile(built[key], net)
+    return [net for _, net in wanted]
+
+
+def _netconvert(sumo_home: str, node_file: Path, edge_file: Path, net: Path) -> str | None:
+    """Run netconvert on one road's plain XML; None, or the failure as one line.
+
+    Without XML validation (the plain XML is ours): the same network, 0.2 s sooner.
+    """
     exe = Path(sumo_home) / "bin" / "netconvert"
     cmd = [str(exe), "--node-files", str(node_file), "--edge-files", str(edge_file),
            "--output-file", str(net), "--offset.disable-normalization", "true",
-           "--no-turnarounds", "true", "--precision", "6", "--no-warnings", "true"]
+           "--no-turnarounds", "true", "--precision", "6", "--no-warnings", "true",
+           "--xml-validation", "never"]
     env = dict(os.environ, SUMO_HOME=sumo_home)
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     except (OSError, subprocess.TimeoutExpired) as err:
-        raise SumoError(f"netconvert could not run ({exe}): {err}") from None
+        return f"netconvert could not run ({exe}): {err}"
     if done.returncode != 0 or not net.is_file():
         lines = [ln.strip() for ln in (done.stderr + done.stdout).splitlines() if ln.strip()]
         errors = [ln.removeprefix("Error:").strip() for ln in lines if ln.startswith("Error")]
         detail = "; ".join(errors) or (lines[-1] if lines else "no output")
-        raise SumoError(f"netconvert failed (exit {done.returncode}): {detail}")
-    if built is not None:
-        built[key] = net
-    return net
+        return f"netconvert failed (exit {done.returncode}): {detail}"
+    return None
 
 
 # ---------------------------------------------------------------- vehicle types and routes
@@ -204,5 +246,5 @@ def write_routes(config: Config, lay: Layout, ids: list[str], x0: np.ndarray, v0
                 f'departLane="{lay.lane_index(lane)}" insertionChecks="none"/>')
     lines.append("</routes>")
     path = folder / "routes.rou.xml"
-    write_text(path, "\n".join(lines) + "\n")
+    write_input(path, "\n".join(lines) + "\n")
     return path
