@@ -4,8 +4,10 @@
 
 For each policy it runs the bridge (no SSM) after one warm-up, best of `--repeat`, and splits the
 step loop into: SUMO's simulationStep, the bridge's commands (setSpeed / moveToXY), its reads
-(subscription results, collisions, conversion to arrays), the policy's decide() and the rest of the
-engine's step (collisions, rewards, causal module, recording). Then SUMO alone: simulationStep with
+(getPosition, collisions, conversion to arrays), the policy's decide() and the rest of the
+engine's step (collisions, rewards, causal module, recording). The engine's built-in drivers
+decide inside its compiled phases (cegt.fused), so their decide() is part of the engine's step
+(shown as 0); with --numpy the bridge takes the numpy step and decide() is timed apart. Then SUMO alone: simulationStep with
 the same vehicles driven by Krauss and nothing read back, and the raw cost of the libsumo calls.
 Vehicle-steps/s = vehicles x steps / wall seconds of the step loop, engine decisions included.
 """
@@ -41,11 +43,14 @@ class Timed:
         return out
 
 
-def bridge_profile(ls, home, config, name, folder, repeat):
+def bridge_profile(ls, home, config, name, folder, repeat, compiled=True):
     best = None
+    options = Options(ssm=False, compiled=compiled)
     for k in range(repeat + 1):  # the first is a warm-up (numba compilation, caches)
         timing = Timing()
-        policy = None if name in bridge.DRIVERS else Timed(make_policy(name, config))
+        policy = None if name in bridge.DRIVERS else make_policy(name, config)
+        if policy is not None and not compiled:
+            policy = Timed(policy)
         decide = 0.0
         if policy is None:  # SUMO's driver: time its decide through the class
             original = bridge.SumoDriver.decide
@@ -59,14 +64,14 @@ def bridge_profile(ls, home, config, name, folder, repeat):
             bridge.SumoDriver.decide = timed
             try:
                 run_batch(ls, home, config, name, None, np.arange(1), folder / f"{name}{k}",
-                          Options(ssm=False), timing)
+                          options, timing)
             finally:
                 bridge.SumoDriver.decide = original
             decide = spent[0]
         else:
             run_batch(ls, home, config, name, policy, np.arange(1), folder / f"{name}{k}",
-                      Options(ssm=False), timing)
-            decide = policy.seconds
+                      options, timing)
+            decide = getattr(policy, "seconds", 0.0)
         if k and (best is None or timing.total < best[0].total):
             best = (timing, decide)
     timing, decide = best
@@ -147,6 +152,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--policy", default="cegt,idm,sumo-krauss")
+    ap.add_argument("--numpy", action="store_true", help="the engine's numpy step (as before)")
     args = ap.parse_args()
     config = resolve_config("highway", runs=1, duration=args.steps * 0.1,
                             overrides=[f"vehicles.n_vehicles={args.vehicles}"])
@@ -158,7 +164,8 @@ def main() -> None:
         cols = ("loop", "sumo_step", "commands", "reads", "decide", "engine_rest")
         print(f"{'policy':12s} {'veh-steps/s':>12s} " + " ".join(f"{c:>11s}" for c in cols))
         for name in args.policy.split(","):
-            rate, ms = bridge_profile(ls, home, config, name, folder, args.repeat)
+            rate, ms = bridge_profile(ls, home, config, name, folder, args.repeat,
+                                      not args.numpy)
             print(f"{name:12s} {rate:12,.0f} " + " ".join(f"{ms[c]:11.2f}" for c in cols))
         alone = sumo_alone(ls, home, config, folder / "alone", args.repeat)
         print(f"SUMO alone (Krauss, nothing read): {alone:.2f} ms per step = "
