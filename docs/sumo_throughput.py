@@ -7,8 +7,9 @@ step loop into: SUMO's simulationStep, the bridge's commands (setSpeed / moveToX
 (getPosition, collisions, conversion to arrays), the policy's decide() and the rest of the
 engine's step (collisions, rewards, causal module, recording). The engine's built-in drivers
 decide inside its compiled phases (cegt.fused), so their decide() is part of the engine's step
-(shown as 0); with --numpy the bridge takes the numpy step and decide() is timed apart. Then SUMO alone: simulationStep with
-the same vehicles driven by Krauss and nothing read back, and the raw cost of the libsumo calls.
+(shown as 0); with --numpy the bridge takes the numpy step and decide() is timed apart.
+Then SUMO alone: simulationStep with the same vehicles driven by Krauss and nothing read back,
+and the raw cost of the libsumo calls.
 Vehicle-steps/s = vehicles x steps / wall seconds of the step loop, engine decisions included.
 """
 

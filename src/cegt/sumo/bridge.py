@@ -44,8 +44,7 @@ from ..simulate import advance_lanes, lateral, simulate_batch
 from ..state import State, initial_state
 from . import outputs
 from .extra import INSTALL_HINT, SumoError, SumoUnavailable
-from .network import (DRIVERS, Layout, build_network, build_networks, layout, vehicle_ids,
-                      write_routes)
+from .network import DRIVERS, Layout, build_network, build_networks, layout, vehicle_ids, write_routes
 
 SPEED_MODE_OFF = 32  # all speed checks off (safe speed, accel/decel bounds, right of way)
 LANE_CHANGE_MODE_OFF = 0  # no lane change of SUMO's own; lateral motion comes from the engine
