@@ -406,6 +406,45 @@ def test_a_vehicle_leaving_sumo_is_one_message(tmp_path, monkeypatch):
         _bridge_batch(config, PiecewiseSpeeds(config), tmp_path)
 
 
+def _network_body(path):
+    """A network file without netconvert's header comment (it names the options and the date)."""
+    text = path.read_text()
+    return text[text.index("-->") + 3:]
+
+
+@needs_sumo
+def test_networks_built_side_by_side_are_those_built_alone(tmp_path):
+    """SUMO's drivers' roads, one per run, built together (netconverts side by side, no XML
+    validation) are the networks netconvert builds for each alone with validation on; a road met
+    again is copied."""
+    import subprocess
+    from pathlib import Path
+
+    from cegt.state import initial_state
+    from cegt.sumo.bridge import load_libsumo
+    from cegt.sumo.network import build_networks, layout, write_plain
+
+    _, home = load_libsumo()
+    config = resolve_config("case2", runs=3, seed=2)
+    roads = [layout(config, initial_state(config, 2, np.array([r])).x) for r in range(3)]
+    jobs = [(lay, tmp_path / f"run{r}") for r, lay in enumerate(roads)] + [(roads[0],
+                                                                           tmp_path / "again")]
+    built = {}
+    nets = build_networks(config, jobs, home, built, workers=2)
+    assert len(built) == 3 and _network_body(nets[3]) == _network_body(nets[0])
+    for r, lay in enumerate(roads):
+        alone = tmp_path / f"alone{r}"
+        alone.mkdir()
+        nodes, edges = write_plain(lay, alone, config.dynamics.v_max)
+        subprocess.run([str(Path(home) / "bin" / "netconvert"), "--node-files", str(nodes),
+                        "--edge-files", str(edges), "--output-file", str(alone / "net.net.xml"),
+                        "--offset.disable-normalization", "true", "--no-turnarounds", "true",
+                        "--precision", "6", "--no-warnings", "true"], check=True,
+                       capture_output=True, env=dict(os.environ, SUMO_HOME=home))
+        assert _network_body(nets[r]) == _network_body(alone / "net.net.xml")
+    assert len({_network_body(n) for n in nets[:3]}) == 3  # each run has its own road
+
+
 @needs_sumo
 def test_netconvert_failure_is_one_message(tmp_path):
     from cegt.sumo.bridge import load_libsumo

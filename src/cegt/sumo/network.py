@@ -157,7 +157,9 @@ def build_networks(config: Config, jobs: list[tuple[Layout, Path]], sumo_home: s
         if not (key in built and built[key].is_file()) and key not in todo:
             todo[key] = (node_file, edge_file, net)
     if todo:
-        workers = workers or len(os.sched_getaffinity(0))
+        if not workers:
+            affinity = getattr(os, "sched_getaffinity", None)  # (Linux only)
+            workers = len(affinity(0)) if affinity else os.cpu_count() or 1
         with ThreadPoolExecutor(max_workers=max(1, min(workers, len(todo)))) as pool:
             failures = [f for f in pool.map(lambda job: _netconvert(sumo_home, *job),
                                             todo.values()) if f]
