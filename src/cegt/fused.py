@@ -565,9 +565,10 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
                 k.p_imit[b, i] = np.nan
                 request = False
                 if w.desired[b, i] != k.ln[b, i] and w.target[b, i] == k.ln[b, i]:
-                    request = _mobil_terms(i, k.s[b], v, k.ln[b], w.target[b], w.desired[b], ldr,
-                                           k.flw[b], gap, k.a_idm[b], P.period, P.length, idm_c,
-                                           mobil_c)[8]
+                    request = _mobil_terms(i, k.s[b], v, k.ln[b], w.desired[b], ldr, k.flw[b],
+                                           gap, k.a_idm[b], P.period, P.length, idm_c, mobil_c,
+                                           k.e_veh[b], k.e_lane[b], k.e_x[b], k.order[b],
+                                           k.count[b])[8]
                 k.own_lc[b, i], k.lc_request[b, i] = True, request
                 continue
             if k.imitates[b, i]:

@@ -210,54 +210,79 @@ def _spacing_py(x_behind, x_ahead, period):
 _spacing = kernels._jit(_spacing_py, _nrt=False)
 
 
-def _lane_neighbours_py(i, to, x, lane, target, period):
+def _lower_bound_py(e_lane, e_x, order, lo, hi, lane, x):
+    """The first sorted position p in [lo, hi) whose entry's (lane, x) is >= (lane, x); hi if none.
+
+    `order` lists the entries sorted by (lane, x) (kernels._entries)."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        e = order[mid]
+        if e_lane[e] < lane or (e_lane[e] == lane and e_x[e] < x):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+_lower_bound = kernels._jit(_lower_bound_py, _nrt=False)
+
+
+def _tied_py(p, step, start, stop, to, lane, e_veh, e_x, order):
+    """Among the sorted entries tied in x with the one at p (from p on in direction `step`, within
+    [start, stop)), the vehicle first (step 1) or last (step -1) in position order: position j for
+    a vehicle of lane `to`, N + j for one changing into it (road.lane_neighbours' order)."""
+    n = lane.size
+    x_tie = e_x[order[p]]
+    best, best_pos = -1, 0
+    while p >= start and p < stop and e_x[order[p]] == x_tie:
+        j = e_veh[order[p]]
+        pos = j if lane[j] == to else n + j
+        if best < 0 or (pos < best_pos if step > 0 else pos > best_pos):
+            best, best_pos = j, pos
+        p += step
+    return best
+
+
+_tied = kernels._jit(_tied_py, _nrt=False)
+
+
+def _lane_neighbours_py(i, to, x, lane, period, e_veh, e_lane, e_x, order, count):
     """(ahead, behind) of vehicle i's position x[i] in lane `to` (road.lane_neighbours).
 
     The entries of lane `to` are its vehicles (position j) and those changing into it (position
     N + j). Ahead is the entry at or ahead of x[i] first in (x, position) order; behind the one
     strictly behind it last in that order. On a ring (period < inf) the lane's first entry is
     ahead if none is, its last behind. Vehicle i itself, which is not changing, is not in `to`.
+    The entries come sorted by (lane, x) (`order` of the first `count`, kernels._entries: the
+    step's one sort), so this is three binary searches, O(log N), plus a scan of exact ties in x.
     """
-    n = x.size
-    ahead, behind, first, last = -1, -1, -1, -1
-    xa = xb = xf = xl = 0.0
-    pa = pb = pf = pl = 0
-    for j in range(n):
-        if lane[j] == to:
-            pos = j
-        elif target[j] == to:
-            pos = n + j
-        else:
-            continue
-        xj = x[j]
-        if xj >= x[i] and (ahead < 0 or xj < xa or (xj == xa and pos < pa)):
-            ahead, xa, pa = j, xj, pos
-        if xj < x[i] and (behind < 0 or xj > xb or (xj == xb and pos > pb)):
-            behind, xb, pb = j, xj, pos
-        if first < 0 or xj < xf or (xj == xf and pos < pf):
-            first, xf, pf = j, xj, pos
-        if last < 0 or xj > xl or (xj == xl and pos > pl):
-            last, xl, pl = j, xj, pos
-    if period < np.inf:
-        ahead = first if ahead < 0 else ahead
-        behind = last if behind < 0 else behind
+    start = _lower_bound(e_lane, e_x, order, 0, count, to, -np.inf)
+    stop = _lower_bound(e_lane, e_x, order, start, count, to + 1, -np.inf)
+    at = _lower_bound(e_lane, e_x, order, start, stop, to, x[i])
+    ahead = _tied(at, 1, start, stop, to, lane, e_veh, e_x, order) if at < stop else -1
+    behind = _tied(at - 1, -1, start, stop, to, lane, e_veh, e_x, order) if at > start else -1
+    if period < np.inf and start < stop:
+        ahead = _tied(start, 1, start, stop, to, lane, e_veh, e_x, order) if ahead < 0 else ahead
+        behind = _tied(stop - 1, -1, start, stop, to, lane, e_veh, e_x, order) if behind < 0 \
+            else behind
     return ahead, behind
 
 
 _lane_neighbours = kernels._jit(_lane_neighbours_py, _nrt=False)
 
 
-def _mobil_terms_py(i, x, v, lane, target, desired, leader, follower, gap, a_now, period, length,
-                    c, m):
+def _mobil_terms_py(i, x, v, lane, desired, leader, follower, gap, a_now, period, length, c, m,
+                    e_veh, e_lane, e_x, order, count):
     """MOBIL for candidate i of one run: (new leader, new follower, a~_c, a_n, a~_n, a_o, a~_o,
     incentive, change).
 
     `x` holds road positions (wrapped on a ring; period inf on an open road), `a_now` every
     vehicle's IDM acceleration now; the leader's speed seen by i is v[leader[i]] (obs.v_leader).
-    The target lane is the adjacent lane toward the desired one.
+    The target lane is the adjacent lane toward the desired one. `e_veh`, `e_lane`, `e_x`,
+    `order`, `count`: the run's occupied entries sorted by (lane, x) (kernels._entries).
     """
     to = lane[i] + (1 if desired[i] > lane[i] else -1)
-    ahead, behind = _lane_neighbours(i, to, x, lane, target, period)
+    ahead, behind = _lane_neighbours(i, to, x, lane, period, e_veh, e_lane, e_x, order, count)
     # The changer behind its new leader.
     if ahead >= 0:
         a_c_new = _acceleration(v[i], _spacing(x[i], x[ahead], period) - length, v[ahead], c)
@@ -287,22 +312,28 @@ _mobil_terms = kernels._jit(_mobil_terms_py, _nrt=False)
 
 
 def _mobil_py(x, v, lane, target, desired, leader, follower, gap, a_now, period, length, c, m,
-              candidate, new_leader, new_follower, a_c_new, a_n, a_n_new, a_o, a_o_new, incentive,
-              change):
+              by_x, starts, e_veh, e_lane, e_x, order, candidate, new_leader, new_follower,
+              a_c_new, a_n, a_n_new, a_o, a_o_new, incentive, change):
     """MOBIL's terms and decision for every vehicle of every run (see `mobil`), into the outputs.
 
-    Vehicles that are not candidates get 0 and -1.
+    Vehicles that are not candidates get 0 and -1. `by_x` (B, N): each run's vehicles in stable
+    x order; a run with a candidate sorts its entries by (lane, x) once into the scratch `starts`
+    (highest lane + 2), `e_veh`, `e_lane`, `e_x`, `order` (2N), as the step's neighbours do.
     """
     b_runs, n = x.shape
     for b in range(b_runs):
+        count = -1  # the run's entries are sorted at its first candidate
         for i in range(n):
             wants = desired[b, i] != lane[b, i] and target[b, i] == lane[b, i]
             candidate[b, i] = wants
             if wants:
+                if count < 0:
+                    count = kernels._entries(by_x[b], x[b], lane[b], target[b], starts, e_veh,
+                                             e_lane, e_x, order)
                 (new_leader[b, i], new_follower[b, i], a_c_new[b, i], a_n[b, i], a_n_new[b, i],
                  a_o[b, i], a_o_new[b, i], incentive[b, i], change[b, i]) = _mobil_terms(
-                    i, x[b], v[b], lane[b], target[b], desired[b], leader[b], follower[b], gap[b],
-                    a_now[b], period, length, c, m)
+                    i, x[b], v[b], lane[b], desired[b], leader[b], follower[b], gap[b], a_now[b],
+                    period, length, c, m, e_veh, e_lane, e_x, order, count)
             else:
                 new_leader[b, i], new_follower[b, i] = -1, -1
                 a_c_new[b, i] = a_n[b, i] = a_n_new[b, i] = a_o[b, i] = a_o_new[b, i] = 0.0
@@ -335,7 +366,8 @@ def mobil(obs: Observation, config: Config, a_now: np.ndarray) -> MobilTerms:
     """MOBIL's criteria for every vehicle that wants a lane toward its desired lane.
 
     `a_now` (B, N) is every vehicle's IDM acceleration in the current situation. The neighbours in
-    the target lane are those of `road.lane_neighbours` (`_lane_neighbours`); the old ones are
+    the target lane are those of `road.lane_neighbours` (`_lane_neighbours`, a binary search in
+    each run's entries sorted by (lane, x), sorted once per call); the old ones are
     `obs.leader`/`obs.follower` (a non-changing vehicle occupies one lane), and the old leader's
     speed is obs.v_leader = obs.v[obs.leader] (0 for none), as the simulator observes it.
     """
@@ -346,12 +378,18 @@ def mobil(obs: Observation, config: Config, a_now: np.ndarray) -> MobilTerms:
     ints = [np.empty((b, n), dtype=np.int64) for _ in range(2)]
     flags = [np.empty((b, n), dtype=bool) for _ in range(2)]
     a_now = np.ascontiguousarray(a_now, dtype=np.float64)
-    _mobil(*(np.ascontiguousarray(a, dtype=np.float64) for a in (x, obs.v)),
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    lanes = [np.ascontiguousarray(a, dtype=np.int64) for a in (obs.lane, obs.target_lane)]
+    top = max(int(lanes[0].max()), int(lanes[1].max())) if x.size else 0
+    by_x = np.argsort(x, axis=1, kind="stable")
+    scratch = (np.empty(top + 2, dtype=np.int64), np.empty(2 * n, dtype=np.int64),
+               np.empty(2 * n, dtype=np.int64), np.empty(2 * n), np.empty(2 * n, dtype=np.int64))
+    _mobil(x, np.ascontiguousarray(obs.v, dtype=np.float64), *lanes,
            *(np.ascontiguousarray(a, dtype=np.int64) for a in (
-               obs.lane, obs.target_lane, obs.desired_lane, obs.leader, obs.follower)),
+               obs.desired_lane, obs.leader, obs.follower)),
            np.ascontiguousarray(obs.gap, dtype=np.float64), a_now,
            period, float(config.vehicles.length), idm_constants(config.idm),
-           mobil_constants(config.mobil), flags[0], *ints, *floats, flags[1])
+           mobil_constants(config.mobil), by_x, *scratch, flags[0], *ints, *floats, flags[1])
     a_c_new, a_n, a_n_new, a_o, a_o_new, incentive = floats
     return MobilTerms(candidate=flags[0], a_c=a_now, a_c_new=a_c_new, a_n=a_n, a_n_new=a_n_new,
                       a_o=a_o, a_o_new=a_o_new, new_leader=ints[0], new_follower=ints[1],
