@@ -145,3 +145,18 @@ def test_a_run_prints_every_row_then_the_ratios_and_writes_them(monkeypatch, tmp
     assert limit["value"] == pytest.approx(  # the ratio is printed to 4 decimals
         lines[0]["vehicle_steps_per_s"] / lines[1]["vehicle_steps_per_s"], rel=1e-3, abs=5e-5)
     assert [json.loads(t) for t in (tmp_path / "b.jsonl").read_text().splitlines()] == lines
+
+
+def test_scenes_rows_hold_every_scene_and_its_ratio_to_the_highway(tmp_path):
+    printed = []
+    rows = bench.scenes(vehicles=12, repetitions=1, drivers=("idm", "human"),
+                        scene_names=("lanedrop",), json_path=str(tmp_path / "s.jsonl"),
+                        echo=printed.append)
+    assert [r["driver"] for r in rows] == ["idm", "human"]
+    for row in rows:
+        assert row["highway"] > 0 and row["lanedrop"] > 0
+        assert row["lanedrop/highway"] == pytest.approx(row["lanedrop"] / row["highway"], 1e-3)
+        assert row["met"] == (row["lanedrop/highway"] >= bench.SCENE_TARGET)
+        assert (row["runs"], row["steps"]) == (2, 30)
+    written = (tmp_path / "s.jsonl").read_text().splitlines()
+    assert [json.loads(line) for line in written] == rows == [json.loads(p) for p in printed]

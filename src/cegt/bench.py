@@ -16,7 +16,9 @@ highway-env's highway-fast-v0 on its matched configuration (the RL extras instal
 
 After the cases, `ratios` computes the targets of the engine issue from the rows of the same
 invocation (absolute figures drift with the host's load; ratios measured together much less), one
-JSON line each with its target and whether it is met.
+JSON line each with its target and whether it is met. `cegt bench --scenes` (`scenes`) measures
+instead the highway scenes of `cegt stress` at 1,000 vehicles against the plain highway, per
+driver, in one process (docs/stress.md).
 """
 
 from __future__ import annotations
@@ -261,6 +263,54 @@ def _measure_scene(case: Case) -> dict:
             "import_seconds": round(statistics.median(imports), 6),
             "peak_rss_mb": round(peak, 1), "kernels": "numba" if kernels.enabled() else "numpy",
             "note": "synthetic scene written by commonroad-io; simulation includes the tables"}
+
+
+# The scene target (issue 18, docs/stress.md): each highway scene at 1,000 vehicles runs at >= 1/2
+# of the plain highway of as many vehicles, same driver.
+SCENES = ("braking", "stopgo", "lanedrop")
+SCENE_DRIVERS = ("cegt", "egt", "idm", "human", "nash", "stackelberg")
+SCENE_TARGET = 0.5
+
+
+def scenes(vehicles: int = 1000, repetitions: int = 3, drivers=SCENE_DRIVERS,
+           scene_names=SCENES, json_path: str | None = None, echo=print) -> list[dict]:
+    """Vehicle-steps/s of every scene and of the plain highway (`highway`, 3 lanes) at `vehicles`
+    vehicles, per driver, and each scene's ratio to the highway: one dict (a JSON line, echoed
+    as it is measured, and written to `json_path`) per driver.
+
+    2 runs of 3 s (Nash and Stackelberg: 1 run of 1 s); the best of `repetitions`, the
+    highway and the scenes taking turns in this one process, so that a load that comes and goes
+    falls on all of them alike (the ratios are what to read)."""
+    out = []
+    for driver in drivers:
+        runs, duration = (1, 1.0) if driver in ("nash", "stackelberg") else (2, 3.0)
+        ids = np.arange(runs)
+        setups = {}
+        for name in ("highway", *scene_names):
+            config = resolve_config(name, driver, runs, 0, duration,
+                                    [f"vehicles.n_vehicles={vehicles}"])
+            policy = make_policy(driver, config)
+            simulate_batch(config, policy, 0, ids[:1]).release()  # compile and warm up
+            setups[name] = (config, policy, np.inf)
+        for _ in range(repetitions):
+            for name, (config, policy, best) in setups.items():
+                start = time.perf_counter()
+                batch = simulate_batch(config, policy, 0, ids)
+                setups[name] = (config, policy, min(best, time.perf_counter() - start))
+                batch.release()
+        speed = {name: vehicles * runs * config.n_steps / best
+                 for name, (config, _, best) in setups.items()}
+        ratio = {f"{name}/highway": round(speed[name] / speed["highway"], 4)
+                 for name in scene_names}
+        out.append({"driver": driver, "vehicles": vehicles, "runs": runs,
+                    "steps": setups["highway"][0].n_steps, "repetitions": repetitions,
+                    **{name: round(v, 1) for name, v in speed.items()}, **ratio,
+                    "target": f">= {SCENE_TARGET:.3g}",
+                    "met": all(r >= SCENE_TARGET for r in ratio.values())})
+        echo(json.dumps(out[-1]))
+    if json_path:
+        write_text(Path(json_path), "".join(json.dumps(r) + "\n" for r in out))
+    return out
 
 
 # The targets of the engine issue as (name, numerator, denominators, target): each side a

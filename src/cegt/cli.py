@@ -230,6 +230,10 @@ def _parser() -> argparse.ArgumentParser:
                         "per case, beside the reference implementation and SUMO's Krauss model")
     be.add_argument("--quick", action="store_true", help="fewer runs, vehicles and repetitions")
     be.add_argument("--json", default=None, metavar="FILE", help="also write the lines to FILE")
+    be.add_argument("--scenes", action="store_true",
+                    help="instead: the highway scenes (braking, stopgo, lanedrop) at 1,000 "
+                    "vehicles against the plain highway, one line per driver with the ratios "
+                    "(docs/stress.md)")
 
     im = sub.add_parser("import", help="a CommonRoad scenario (extra cegt[commonroad]) as an "
                         "editable preset for `cegt simulate --scenario PRESET.toml`")
@@ -480,6 +484,9 @@ def cmd_bench(args) -> int:
         target = Path(args.json)
         if target.is_dir() or not target.parent.is_dir():
             raise UsageError(f"--json {args.json}: must be a file in an existing folder")
+    if args.scenes:
+        bench.scenes(repetitions=1 if args.quick else 3, json_path=args.json)
+        return 0
     bench.run(quick=args.quick, json_path=args.json)
     return 0
 
