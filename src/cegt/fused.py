@@ -98,6 +98,7 @@ R_PAIRS, R_EVENTS = _R["colliding_pairs"], _R["collision_events"]
 
 IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
 IDM = int(DecisionKind.IDM)
+EXTERNAL = int(DecisionKind.EXTERNAL)
 
 
 # ---------------------------------------------------------------- who drives a vehicle
@@ -112,12 +113,19 @@ class Drive(IntEnum):
     OUTSIDE = 3  # any other driver: decided in Python between the two halves of a step
     NASH = 4  # the per-run decider of policies/nash.py
     STACKELBERG = 5  # the per-run decider of policies/stackelberg.py
+    REPLAY = 6  # follows a recording (the batch's Replay: realtraffic.replay)
 
 
 _CEGT, _EGT, _IDM, _OUTSIDE = int(Drive.CEGT), int(Drive.EGT), int(Drive.IDM), int(Drive.OUTSIDE)
 _NASH, _STACKELBERG = int(Drive.NASH), int(Drive.STACKELBERG)
+_REPLAY = int(Drive.REPLAY)
 _BUILT_IN = {CEGT: Drive.CEGT, EGT: Drive.EGT, IDMMobil: Drive.IDM, Nash: Drive.NASH,
              Stackelberg: Drive.STACKELBERG}
+
+
+class Recorded:
+    """The base of a driver whose vehicles follow a recording (realtraffic.replay.ReplayDriver):
+    the compiled step takes their speeds from the batch's `Replay` (Drive.REPLAY)."""
 
 
 def drive_of(policy) -> Drive | None:
@@ -125,6 +133,8 @@ def drive_of(policy) -> Drive | None:
     built_in = _BUILT_IN.get(type(policy))
     if built_in is not None:
         return built_in
+    if isinstance(policy, Recorded):
+        return Drive.REPLAY
     return None if isinstance(policy, Mixed) else Drive.OUTSIDE
 
 
@@ -132,11 +142,14 @@ def _drivers(policy) -> tuple:
     return policy.policies if isinstance(policy, Mixed) else (policy,)
 
 
-def supports(config: Config, policy, advance) -> bool:
-    """Whether the compiled step reproduces `simulate.step` for this policy and configuration."""
+def supports(config: Config, policy, advance, replay=None) -> bool:
+    """Whether the compiled step reproduces `simulate.step` for this policy and configuration
+    (a recorded scene's vehicles need its `replay`, a Replay, to follow)."""
     window = config.causal.window
     return (kernels.enabled() and advance is None
             and all(drive_of(p) is not None for p in _drivers(policy))
+            and (replay is not None
+                 or all(drive_of(p) != Drive.REPLAY for p in _drivers(policy)))
             and (window == 0 or window > config.n_steps) and not readings_set(config))
 
 
@@ -216,6 +229,47 @@ class World(NamedTuple):
     total_sum: np.ndarray  # (runs,)
 
 
+class Replay(NamedTuple):
+    """A recorded scene the batch follows (realtraffic.replay, its module docstring says what is
+    replayed, driven and parked): the recording, arrays (steps + 1, vehicles) shared by the runs,
+    the parking places, and who is on the road, (runs, vehicles), advanced in place. `on` is
+    False (and the arrays empty) outside a scene run. Phase 1 applies `Replayer.advance`
+    (`_replay_advance`), phase 3 decides the replayed vehicles (`_replay_decide`) and, after
+    phase 7, `_replay_correct` applies `Replayer.correct`, with the same operations."""
+
+    on: bool
+    last: int  # the recording's last step
+    road_end: float  # m: a driven vehicle leaves once its x passes it
+    s: np.ndarray  # m, recorded positions (0 where absent)
+    v: np.ndarray  # m/s, recorded speeds (NaN where absent): the replayed vehicles' targets ...
+    v0: np.ndarray  # ... and (0 where absent) the speed set after the step
+    lane: np.ndarray  # recorded lanes
+    present: np.ndarray  # bool: recorded at the step
+    replayed: np.ndarray  # bool (vehicles,)
+    first: np.ndarray  # (vehicles,) the first recorded step
+    park: np.ndarray  # (vehicles,) m, where an absent vehicle waits ...
+    park_lane: np.ndarray  # (vehicles,) ... in a lane of its own
+    parked_v: np.ndarray  # (steps + 1,) m/s, the absent vehicles' speed
+    now: np.ndarray  # bool (runs, vehicles): on the road
+    entering: np.ndarray  # bool (runs, vehicles): entered at this step
+    left: np.ndarray  # bool (runs, vehicles): a driven vehicle that left for good
+    v_before: np.ndarray  # (runs, vehicles) m/s, the speed before the step
+    changes: np.ndarray  # (runs, vehicles) lane changes after phase 1
+    clock: np.ndarray  # (runs,) each run's step before this one: the Loop's clock (that array)
+    seen: np.ndarray  # bool (steps + 1, runs, vehicles): `now` of every step (the output)
+
+
+def no_replay() -> Replay:
+    """The Replay of a batch without a recorded scene (off)."""
+    f, i = np.zeros((0, 0)), np.zeros((0, 0), dtype=np.int64)
+    flag = np.zeros((0, 0), dtype=np.bool_)
+    f1, i1 = np.zeros(0), np.zeros(0, dtype=np.int64)
+    return Replay(on=False, last=0, road_end=0.0, s=f, v=f, v0=f, lane=i, present=flag,
+                  replayed=np.zeros(0, dtype=np.bool_), first=i1, park=f1, park_lane=i1,
+                  parked_v=f1, now=flag, entering=flag, left=flag, v_before=f, changes=i,
+                  clock=i1, seen=np.zeros((0, 0, 0), dtype=np.bool_))
+
+
 class Work(NamedTuple):
     """What one phase hands the next within a step, (runs, vehicles) unless marked."""
 
@@ -259,6 +313,7 @@ class Work(NamedTuple):
     score: np.ndarray  # (trials,)
     stack: np.ndarray  # numpy's pairwise summation (kernels.pairwise_scratch)
     values: np.ndarray
+    replay: Replay  # the recorded scene the batch follows (off: no_replay())
 
 
 class Games(NamedTuple):
@@ -349,8 +404,9 @@ def _take_game_py(k, g, codes, b, game):
 _take_game = _jit(_take_game_py, _nrt=False)
 
 
-def work(b: int, n: int, n_lanes: int, n_trials: int) -> Work:
-    """The working arrays of a batch of b runs of n vehicles (made once per batch)."""
+def work(b: int, n: int, n_lanes: int, n_trials: int, replay: Replay | None = None) -> Work:
+    """The working arrays of a batch of b runs of n vehicles in n_lanes lanes (a recorded scene's
+    parking lanes too), made once per batch."""
     f, i = (lambda *s: np.empty(s)), (lambda *s: np.empty(s, dtype=np.int64))
     flag = lambda *s: np.zeros(s, dtype=np.bool_)  # noqa: E731
     stack, values = kernels.pairwise_scratch()
@@ -362,7 +418,7 @@ def work(b: int, n: int, n_lanes: int, n_trials: int) -> Work:
         p_imit=f(b, n), own_lc=flag(b, n), lc_request=flag(b, n), a_idm=f(b, n), v_new=f(b, n),
         in_pairs=i(b, n), rw=f(b, n), infl=f(b, n), n_pairs=i(b), fresh=i(b), cap=f(n),
         lap=np.zeros(n), slowed=f(n), starts=i(n_lanes + 1), score=f(n_trials), stack=stack,
-        values=values)
+        values=values, replay=no_replay() if replay is None else replay)
 
 
 # ---------------------------------------------------------------- one-value helpers
@@ -423,6 +479,112 @@ _insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernel
 _vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
 
 
+# ---------------------------------------------------------------- a recorded scene (Replay)
+
+
+def _replay_advance_py(w, k, b):
+    """Run b's x(t+1) and lanes of phase 1 as realtraffic.replay.Replayer.advance sets them, on
+    x(t+1) of eq. 1 and before the pass-through net: replayed vehicles at their recording, driven
+    ones by eq. 1 (leaving once past the road's end), absent ones parked; a vehicle leaving moves
+    one more step, in its parking lane."""
+    R = k.replay
+    nxt = min(R.clock[b] + 1, R.last)
+    for i in range(w.x.shape[1]):
+        was, rep = R.now[b, i], R.replayed[i]
+        if not rep and was and k.x_new[b, i] > R.road_end:
+            R.left[b, i] = True
+        now = R.present[nxt, i] if rep else ((was or R.first[i] == nxt) and not R.left[b, i])
+        entering, leaving, absent = now and not was, was and not now, not now and not was
+        placed = (now and was and rep) or entering
+        lane = R.lane[nxt, i] if placed else w.lane[b, i]
+        if now and was and rep and lane != w.lane[b, i]:
+            w.lane_changes[b, i] += 1
+        if placed:
+            k.x_new[b, i] = R.s[nxt, i]
+        elif absent:
+            k.x_new[b, i] = R.park[i]
+        if leaving or absent:
+            lane = R.park_lane[i]
+        w.lane[b, i] = lane
+        if placed or leaving or absent:
+            w.target[b, i] = lane
+            w.elapsed[b, i] = np.nan
+        R.now[b, i], R.entering[b, i] = now, entering
+        R.v_before[b, i], R.changes[b, i] = w.v[b, i], w.lane_changes[b, i]
+        R.seen[nxt, b, i] = now
+
+
+_replay_advance = _jit(_replay_advance_py, _nrt=False)
+
+
+def _replay_decide_py(w, k, b, i):
+    """Phase 3 for replayed vehicle i of run b (realtraffic.replay.ReplayDriver): the recorded
+    speed of the next step (its current speed where none is recorded), an EXTERNAL decision,
+    its lane changes by the gap-acceptance rule (which `_replay_correct` cancels)."""
+    R = k.replay
+    target = R.v[min(R.clock[b] + 1, R.last), i]
+    k.target_speed[b, i] = w.v[b, i] if np.isnan(target) else target
+    k.kind[b, i] = EXTERNAL
+    k.p_imit[b, i] = np.nan
+    k.own_lc[b, i] = False
+
+
+_replay_decide = _jit(_replay_decide_py, _nrt=False)
+
+
+def _replay_correct_py(P, w, k, f, fi):
+    """After phase 7, the state and its record as realtraffic.replay.Replayer.correct sets them:
+    replayed vehicles at their recorded x, speed and lane (a lane change started for them
+    cancelled), entering ones at their recorded speed, absent ones parked at the present
+    vehicles' mean speed; TTC (eq. 30) again at the speeds set (the recorder's, simulate._snapshot,
+    as phase 5 makes it)."""
+    R = k.replay
+    b_runs, n = w.x.shape
+    for b in range(b_runs):
+        nxt = min(R.clock[b] + 1, R.last)
+        for i in range(n):
+            now, entering = R.now[b, i], R.entering[b, i]
+            rep = now and R.replayed[i]
+            if rep:
+                w.x[b, i] = R.s[nxt, i]
+            v = R.v0[nxt, i] if (rep or entering) else w.v[b, i]
+            v = v if now else R.parked_v[nxt]
+            a = (v - R.v_before[b, i]) / P.dt if rep else w.a[b, i]
+            a = 0.0 if (entering or not now) else a
+            lane = w.lane[b, i] if now else R.park_lane[i]
+            lane = R.lane[nxt, i] if rep else lane
+            fixed = rep or not now
+            if fixed:
+                w.target[b, i] = lane
+                w.elapsed[b, i] = np.nan
+                w.lane_changes[b, i] = R.changes[b, i]
+            if fixed or entering:
+                w.desired[b, i] = lane
+            w.v[b, i], w.a[b, i], w.lane[b, i] = v, a, lane
+            f[F_X, b, i], f[F_V, b, i], f[F_A, b, i] = w.x[b, i], v, a
+            fi[I_LANE, b, i], fi[I_TARGET, b, i] = lane, w.target[b, i]
+            fi[I_CHANGING, b, i] = w.target[b, i] != lane
+            fi[I_LANE_CHANGES, b, i] = w.lane_changes[b, i]
+        for i in range(n):
+            vn, j = w.v[b, i], k.ldr[b, i]
+            vl = w.v[b, j] if j >= 0 else 0.0
+            gap = k.gap[b, i]
+            g = gap if np.isfinite(gap) else np.nan
+            closing = vn - vl
+            value = g / closing if closing > 0 else np.inf
+            if np.isfinite(g) and g <= 0:
+                value = 0.0
+            f[F_TTC, b, i] = np.inf if np.isnan(g) else value
+            value = gap / closing if closing != 0 else np.inf
+            value = np.inf if np.isinf(value) else value
+            if np.isfinite(gap) and gap <= 0:
+                value = 0.0
+            f[F_TTC_SIGNED, b, i] = value if (np.isfinite(gap) or gap <= 0) else np.nan
+
+
+_replay_correct = _jit(_replay_correct_py, _nrt=False)
+
+
 # ---------------------------------------------------------------- the phases, in order
 # Phases without numba's runtime take row views (x[b]) for free; the one that gathers contact
 # keys in a typed list needs it, and indexes rows instead.
@@ -441,6 +603,8 @@ def _move_py(P, w, k, path, f):
         for i in range(n):
             x_new[b, i] = x[b, i] + v[b, i] * P.dt
             has_leader = has_leader or leader[b, i] >= 0
+        if k.replay.on:  # a recorded scene: its x(t+1) and lanes
+            _replay_advance(w, k, b)
         if has_leader:
             if P.periodic:
                 for i in range(n):
@@ -538,6 +702,8 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
                 any_idm = True
             elif code == _NASH or code == _STACKELBERG:
                 k.a_c[b, i] = 0.0
+            elif code == _REPLAY:
+                k.a_c[b, i] = 0.0
             k.imitates[b, i] = imitates
             any_imitating = any_imitating or imitates
         v, ldr, gap = w.v[b], k.ldr[b], k.gap[b]
@@ -558,6 +724,9 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
         for i in range(n):
             code = codes[b, i]
             if code == _OUTSIDE or code == _NASH or code == _STACKELBERG:
+                continue
+            if code == _REPLAY:
+                _replay_decide(w, k, b, i)
                 continue
             if code == _IDM:
                 k.target_speed[b, i] = v[i] + k.a_idm[b, i] * P.dt
@@ -854,6 +1023,8 @@ def _after_decision_py(P, w, k, heads, runs, clock, keys, f, fi, row, at, ttc_th
     _reward_and_causal(P, w, k, f, row, clock)
     _lane_change_starts(P, w, k, heads, runs, clock)
     _record(P, w, k, f, fi)
+    if k.replay.on:  # a recorded scene: its corrections (Replayer.correct) before the totals
+        _replay_correct(P, w, k, f, fi)
     _accumulate(f[at[0]], f[at[1]], f[at[2]], fi[at[3]], fi[at[4]], ttc_threshold, v_sum,
                 min_ttc, min_gap, below, any_below, imitation, evolutionary, events_vehicle)
     return keys
@@ -906,7 +1077,8 @@ class Loop:
     `step_index` counts the steps the loop advanced.
     """
 
-    def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state):
+    def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state,
+                 replay: Replay | None = None):
         self.config, self.seed, self.runs = config, seed, runs
         b, n = state.shape
         self.codes, self.outside = self._plan(policy, (b, n))
@@ -939,6 +1111,9 @@ class Loop:
         self.per_run = np.ndim(state.step) > 0
         self.clock = np.array(np.broadcast_to(state.step, (b,)), dtype=np.int64)
         self.step_index = 0 if self.per_run else int(state.step)
+        if replay is not None:  # a recorded scene, its parking lanes beyond the road's
+            self.work = work(b, n, int(config.road.n_lanes) + n, self.offsets.size,
+                             replay._replace(clock=self.clock))
         self.row_heads = tuple(kernels.stream_head(seed, p) for p in (
             Purpose.IMITATION_NOISE, Purpose.CAUSAL_NOISE, Purpose.STRATEGY))
         self.draws = None

@@ -477,7 +477,8 @@ def start(config: Config, seed: int, runs: np.ndarray) -> tuple[State, Neighbour
 def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                    on_step: Callable[[], None] | None = None,
                    advance: Advance | None = None, sink: Sink | None = None,
-                   initial: State | None = None, correct: Advance | None = None) -> BatchResult:
+                   initial: State | None = None, correct: Advance | None = None,
+                   replay: fused.Replay | None = None) -> BatchResult:
     """Simulate the given global run indices together, recording as `config.run` says.
 
     `advance` (see `step`) lets an external simulator integrate the motion; None: eq. 1. Where
@@ -488,10 +489,13 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
     runs first. An outside source of the scene (a recorded scene, cegt.realtraffic) may give the
     state at t = 0 (`initial`, in place of `state.initial_state`) and `correct`, a function
     applied to the state after every step, before it is recorded (the recorded speeds of
-    replayed vehicles); either takes the numpy step. Without them nothing changes.
+    replayed vehicles); either takes the numpy step. Without them nothing changes. `replay`
+    (fused.Replay), given with them, is the same scene for the compiled step, which then runs it
+    in place of `advance` and `correct` where `fused.supports` says so. A Mixed already bound
+    (masks set: a scene's assignment) keeps its masks.
     """
     runs = np.asarray(runs, dtype=np.int64)
-    if isinstance(policy, Mixed):  # drivers per vehicle: this batch's assignment
+    if isinstance(policy, Mixed) and policy.masks is None:  # drivers per vehicle: this batch's
         policy = policy.for_batch(seed, runs)
     if initial is None:
         state, nb = start(config, seed, runs)
@@ -506,8 +510,12 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                      "colliding_pairs": np.zeros(b, np.int64),
                      "collision_events": np.zeros(b, np.int64)},
                  _snapshot(state, nb, y, vy, ay, None))
-    if initial is None and correct is None and fused.supports(config, policy, advance):
-        loop = fused.Loop(config, policy, seed, runs, state)
+    if replay is not None:  # a recorded scene: compiled where it can follow it
+        compiled = fused.supports(config, policy, None, replay)
+    else:
+        compiled = initial is None and correct is None and fused.supports(config, policy, advance)
+    if compiled:
+        loop = fused.Loop(config, policy, seed, runs, state, replay)
         c_bar = np.zeros(b)  # C_bar of the step before the block
         while loop.step_index < config.n_steps:
             # With outside drivers a step at a time (each decided in Python between two halves).

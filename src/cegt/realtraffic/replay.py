@@ -36,6 +36,7 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
+from .. import fused
 from ..config import Config, ConfigError, Scenario, validate
 from ..policies import registry
 from ..policies.base import Decision, DecisionKind, Observation
@@ -149,9 +150,10 @@ def driver_names(scene: Scene, policy: str, controlled: np.ndarray, background: 
 
 
 @dataclass(frozen=True)
-class ReplayDriver:
+class ReplayDriver(fused.Recorded):
     """Target speed = the recorded speed of the next step (the engine's speed is then set to it
-    exactly by `Replayer.correct`); where the vehicle has no recorded state, its current speed."""
+    exactly by `Replayer.correct`); where the vehicle has no recorded state, its current speed.
+    The compiled step decides the same from the batch's `fused.Replay` (Drive.REPLAY)."""
 
     v: np.ndarray  # (steps + 1, vehicles) recorded speeds, NaN where absent
     name: str = REPLAY
@@ -163,29 +165,31 @@ class ReplayDriver:
                         kind=np.full(obs.shape, DecisionKind.EXTERNAL, dtype=np.int8))
 
 
-@dataclass(frozen=True)
-class Bound:
-    """A `Mixed` whose masks are the scene's assignment (simulate_batch would redraw a Mixed's)."""
-
-    mixed: Mixed
-    name: str
-
-    def decide(self, obs: Observation, draws: Draws) -> Decision:
-        return self.mixed.decide(obs, draws)
-
-
 def scene_policy(config: Config, policy: str, names: list[str], tracks) -> object:
-    """The policy object of a scene run: one driver per distinct name in `names`."""
+    """The policy object of a scene run: one driver per distinct name in `names`; several (or
+    the replay) as a `Mixed` bound to the scene's assignment (which simulate_batch keeps)."""
     distinct = list(dict.fromkeys(names))
     built = tuple(ReplayDriver(tracks.v) if name == REPLAY else registry.build(name, config)
                   for name in distinct)
-    if len(built) == 1:
-        return built[0] if distinct[0] != REPLAY else Bound(
-            Mixed(policy, config, tuple(distinct), built,
-                  (np.ones((1, len(names)), bool),)), policy)
+    if len(built) == 1 and distinct[0] != REPLAY:
+        return built[0]
     arr = np.array(names)
     masks = tuple((arr == name)[None, :] for name in distinct)
-    return Bound(Mixed(policy, config, tuple(distinct), built, masks), policy)
+    return Mixed(policy, config, tuple(distinct), built, masks)
+
+
+def parked_speeds(v: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """(steps + 1,) m/s: the mean speed of the vehicles present at each step (0 where none), with
+    the bits of numpy's mean of each step's present speeds (`Replayer._parked_speed`): the
+    present speeds moved to the front of their row, each row summed over its count."""
+    count = present.sum(axis=1)
+    front = np.take_along_axis(np.nan_to_num(v), np.argsort(~present, axis=1, kind="stable"),
+                               axis=1)
+    out = np.zeros(len(v))
+    for m in np.unique(count[count > 0]):  # one pairwise sum per distinct count, as v.mean()
+        rows = count == m
+        out[rows] = front[rows, :m].sum(axis=1) / m
+    return out
 
 
 @dataclass
@@ -229,6 +233,26 @@ class Replayer:
     def _parked_speed(self, t: int) -> float:
         v = self.tracks.v[t][self.tracks.present[t]]
         return float(v.mean()) if v.size else 0.0
+
+    def compiled(self) -> fused.Replay:
+        """The same scene for the compiled step (one run): the recording as arrays, the parked
+        speed of every step made beforehand (`parked_speeds`); the presence it finds is written
+        to `present`."""
+        tr, n = self.tracks, self.tracks.n_vehicles
+        return fused.Replay(
+            on=True, last=int(tr.n_steps), road_end=float(self.road_end),
+            s=np.ascontiguousarray(np.nan_to_num(tr.s), dtype=float),
+            v=np.ascontiguousarray(tr.v, dtype=float),
+            v0=np.ascontiguousarray(np.nan_to_num(tr.v), dtype=float),
+            lane=np.ascontiguousarray(tr.lane, dtype=np.int64),
+            present=np.ascontiguousarray(tr.present, dtype=np.bool_),
+            replayed=np.ascontiguousarray(self.replayed, dtype=np.bool_),
+            first=self.first.astype(np.int64), park=self.park.astype(float),
+            park_lane=self.park_lane, parked_v=parked_speeds(tr.v, tr.present),
+            now=tr.present[:1].copy(), entering=np.zeros((1, n), np.bool_),
+            left=np.zeros((1, n), np.bool_), v_before=np.zeros((1, n)),
+            changes=np.zeros((1, n), np.int64), clock=np.zeros(1, np.int64),
+            seen=self.present[:, None, :])
 
     def advance(self, state: State) -> State:
         """x(t+1) and lanes: replayed vehicles from the recording, driven ones by eq. 1, absent
@@ -338,7 +362,7 @@ def simulate_scene(scene: Scene, policies: list[str] | tuple[str, ...], controll
         on_step = None if progress is None else (lambda: progress(tr.n_vehicles))
         batch = simulate_batch(config, objects[name], seed, runs, on_step,
                                advance=hooks.advance, initial=hooks.initial(config, seed),
-                               correct=hooks.correct)
+                               correct=hooks.correct, replay=hooks.compiled())
         part = tables(config, name, batch, seed, names)
         batch.release()
         traj = part["trajectories"]
