@@ -229,14 +229,17 @@ def _measure_rl(case: Case) -> dict:
 def _measure_scene(case: Case) -> dict:
     """A synthetic CommonRoad scene of `case.vehicles` vehicles over `case.steps` steps, written
     with commonroad-io: the import (reading the XML and mapping it) and the simulation with every
-    vehicle driven by the policy (cegt.realtraffic, the numpy step with the replay hooks)."""
+    vehicle driven by the policy (cegt.realtraffic: the compiled step following the scene). The
+    speed is the simulation's, as the highway cases time it (simulate_batch, no tables);
+    `scene_seconds` is the whole simulate_scene (its configuration and the four tables too)."""
     from .realtraffic import extra
 
     if not extra.available():
         return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None,
                 "note": "extra cegt[commonroad] not installed"}
     from .realtraffic.load import load_scene
-    from .realtraffic.replay import simulate_scene
+    from .realtraffic.replay import (controlled_mask, driver_names, scene_batch, scene_config,
+                                     scene_policy, simulate_scene)
     from .realtraffic.synthetic import build, traffic
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -249,18 +252,28 @@ def _measure_scene(case: Case) -> dict:
             scene = load_scene(path)
             imports.append(time.perf_counter() - start)
         simulate_scene(scene, [case.policy], controlled="all")  # compile and warm up
+        config = scene_config(scene)
+        names = driver_names(scene, case.policy, controlled_mask("all", scene), "replay")
+        policy = scene_policy(config, case.policy, names, scene.tracks)
+        wholes = []
         for _ in range(case.repetitions):
             start = time.perf_counter()
-            simulate_scene(scene, [case.policy], controlled="all")
+            batch, _ = scene_batch(config, scene, policy, names)
             times.append(time.perf_counter() - start)
+            batch.release()
+            start = time.perf_counter()
+            simulate_scene(scene, [case.policy], controlled="all")
+            wholes.append(time.perf_counter() - start)
     seconds = statistics.median(times)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return {**asdict(case), "seconds": round(seconds, 9),
             "repetition_seconds": [round(t, 6) for t in times],
             "vehicle_steps_per_s": round(case.vehicles * case.steps / seconds, 1),
             "import_seconds": round(statistics.median(imports), 6),
+            "scene_seconds": round(statistics.median(wholes), 6),
             "peak_rss_mb": round(peak, 1), "kernels": "numba" if kernels.enabled() else "numpy",
-            "note": "synthetic scene written by commonroad-io; simulation includes the tables"}
+            "note": "synthetic scene written by commonroad-io; the simulation as the highway "
+                    "cases time it; scene_seconds: simulate_scene with its tables"}
 
 
 # The targets of the engine issue as (name, numerator, denominators, target): each side a

@@ -43,7 +43,7 @@ from ..policies.base import Decision, DecisionKind, Observation
 from ..policies.mixed import Mixed
 from ..random import Draws, Purpose, uniform
 from ..results import Results, concat, tables, version, write_manifest, write_text
-from ..simulate import simulate_batch
+from ..simulate import BatchResult, simulate_batch
 from ..state import State, initial_state
 from .extra import SceneError
 from .load import Scene
@@ -326,6 +326,20 @@ class SceneRun:
     background: str
 
 
+def scene_batch(config: Config, scene: Scene, policy, names: list[str],
+                on_step: Callable[[], None] | None = None) -> tuple[BatchResult, np.ndarray]:
+    """One policy's run of the scene (`policy` from scene_policy, each vehicle's driver in
+    `names`) and who was on the road at each step, bool (steps + 1, vehicles): on the compiled
+    step where it follows the scene (fused.supports), else the numpy step with the hooks."""
+    tr, seed = scene.tracks, config.run.seed
+    hooks = Replayer(tr, np.array([d == REPLAY for d in names]), config.dynamics.dt,
+                     config.road.length, config.road.n_lanes)
+    batch = simulate_batch(config, policy, seed, np.zeros(1, dtype=np.int64), on_step,
+                           advance=hooks.advance, initial=hooks.initial(config, seed),
+                           correct=hooks.correct, replay=hooks.compiled())
+    return batch, hooks.present
+
+
 def simulate_scene(scene: Scene, policies: list[str] | tuple[str, ...], controlled: str = "ego",
                    background: str = "replay", config: Config | None = None,
                    progress: Callable[[int], None] | None = None) -> SceneRun:
@@ -354,27 +368,21 @@ def simulate_scene(scene: Scene, policies: list[str] | tuple[str, ...], controll
     objects = {name: scene_policy(config, name, plans[name], tr) for name in names}  # may raise
     parts, present = [], {}
     seed = config.run.seed
-    runs = np.zeros(1, dtype=np.int64)
     for name in names:
-        replayed = np.array([d == REPLAY for d in plans[name]])
-        hooks = Replayer(tr, replayed, config.dynamics.dt, config.road.length,
-                         config.road.n_lanes)
         on_step = None if progress is None else (lambda: progress(tr.n_vehicles))
-        batch = simulate_batch(config, objects[name], seed, runs, on_step,
-                               advance=hooks.advance, initial=hooks.initial(config, seed),
-                               correct=hooks.correct, replay=hooks.compiled())
+        batch, on_road = scene_batch(config, scene, objects[name], plans[name], on_step)
         part = tables(config, name, batch, seed, names)
         batch.release()
         traj = part["trajectories"]
         steps = traj["step"].to_numpy()
         vehicle = traj["vehicle"].to_numpy() - 1
-        traj["present"] = hooks.present[:config.n_steps + 1][steps, vehicle]
+        traj["present"] = on_road[:config.n_steps + 1][steps, vehicle]
         categories = list(dict.fromkeys([*names, REPLAY, "idm"]))
         codes = np.array([categories.index(d) for d in plans[name]])
         traj["driver"] = pd.Categorical.from_codes(codes[vehicle], categories=categories)
         part["vehicles"]["driver"] = pd.Categorical.from_codes(
             codes[part["vehicles"]["vehicle"].to_numpy() - 1], categories=categories)
-        present[name] = hooks.present
+        present[name] = on_road
         parts.append(part)
     results = Results(config=config, version=version(), **concat(parts))
     return SceneRun(scene=scene, results=results, drivers=plans, controlled=mask,
