@@ -14,7 +14,7 @@ import pytest
 from cegt import fused, kernels
 from cegt.realtraffic.compare import arrays
 from cegt.realtraffic.load import load_scene
-from cegt.realtraffic.replay import Replayer, parked_speeds, simulate_scene
+from cegt.realtraffic.replay import Replayer, parked_speeds, scene_config, simulate_scene
 from cegt.realtraffic.synthetic import Car, Spec, build, traffic
 
 pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba is not installed")
@@ -86,6 +86,10 @@ def test_a_scene_takes_the_compiled_step_bit_for_bit(tmp_path, engine_paths, loo
     _equal(numpy_run, compiled)
     t = compiled.results.trajectories
     assert t.present.any() and not t.present.all()  # absent vehicles are in the comparison
+    # No vehicle on the road heads for a lane beyond it (an entering one once aimed at its
+    # parking lane), and only driven vehicles (none here is a lane changer) change lanes.
+    assert (t.target_lane[t.present] < scene.road.n_lanes).all()
+    assert (t.lane_changes[t.present & (t.driver != "replay")] == 0).all()
     if which == "lane change" and background == "replay" and controlled == "none":
         d = t[(t.vehicle == 4) & (t.step >= 20)]
         assert (d.lane == 0).all() and (d.lane_changes == 1).all()
@@ -116,3 +120,28 @@ def test_parked_speeds_are_numpys_mean_of_the_present(tmp_path):
         assert got[t] == expect  # bit for bit
     assert hooks.compiled().parked_v.tolist() == [hooks._parked_speed(t)
                                                   for t in range(tr.n_steps + 1)]
+
+
+@pytest.mark.parametrize("policy", ["cegt", "idm"])
+def test_driven_lane_changers_change_lanes_replayed_ones_keep_their_recording(
+        tmp_path, engine_paths, loops, policy):
+    # 1: lane 1 far ahead; 2: lane 0; 3: lane 0, enters at step 10. 15 s: a change lasts 5 s.
+    cars = (Car(0, 60.0, 20.0), Car(1, 200.0, 20.0), Car(0, 10.0, 20.0, first=10))
+    scene = _scene(tmp_path, Spec(cars=cars, steps=150, length=600.0))
+    base = scene_config(scene)
+    config = base.replace(vehicles=dataclasses.replace(base.vehicles, lane_changers=(2, 3),
+                                                       target_lanes=(1, 1)))
+    for controlled in ("all", "none"):
+        a, b = engine_paths.both(simulate_scene, scene, [policy], controlled, "replay", config)
+        _equal(a, b)
+        d = b.results.trajectories.set_index(["step", "vehicle"])
+        if controlled == "all":  # driven: 2 and 3 change to lane 1 (3 after its entry), not 1
+            assert d.lane[150, 2] == 1 and d.lane_changes[150, 2] == 1
+            assert not d.present[9, 3] and d.lane_changes[9, 3] == 0 and d.lane[10, 3] == 0
+            assert d.lane[150, 3] == 1 and d.lane_changes[150, 3] == 1
+            assert (d.lane_changes.xs(1, level="vehicle") == 0).all()
+        else:  # replayed: the recorded lanes
+            rec = b.results.trajectories
+            rec = rec[rec.present]
+            lanes = scene.tracks.lane[rec.step, rec.vehicle - 1]
+            assert (rec.lane.to_numpy() == lanes).all() and (rec.lane_changes == 0).all()

@@ -238,8 +238,14 @@ def _measure_scene(case: Case) -> dict:
         return {**asdict(case), "vehicle_steps_per_s": None, "peak_rss_mb": None,
                 "note": "extra cegt[commonroad] not installed"}
     from .realtraffic.load import load_scene
-    from .realtraffic.replay import (controlled_mask, driver_names, scene_batch, scene_config,
-                                     scene_policy, simulate_scene)
+    from .realtraffic.replay import (
+        controlled_mask,
+        driver_names,
+        scene_batch,
+        scene_config,
+        scene_policy,
+        simulate_scene,
+    )
     from .realtraffic.synthetic import build, traffic
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -249,6 +249,7 @@ class Replay(NamedTuple):
     first: np.ndarray  # (vehicles,) the first recorded step
     park: np.ndarray  # (vehicles,) m, where an absent vehicle waits ...
     park_lane: np.ndarray  # (vehicles,) ... in a lane of its own
+    entry: np.ndarray  # (vehicles,) a driven vehicle's desired lane from its entry on, or -1
     parked_v: np.ndarray  # (steps + 1,) m/s, the absent vehicles' speed
     now: np.ndarray  # bool (runs, vehicles): on the road
     entering: np.ndarray  # bool (runs, vehicles): entered at this step
@@ -266,7 +267,7 @@ def no_replay() -> Replay:
     f1, i1 = np.zeros(0), np.zeros(0, dtype=np.int64)
     return Replay(on=False, last=0, road_end=0.0, s=f, v=f, v0=f, lane=i, present=flag,
                   replayed=np.zeros(0, dtype=np.bool_), first=i1, park=f1, park_lane=i1,
-                  parked_v=f1, now=flag, entering=flag, left=flag, v_before=f, changes=i,
+                  entry=i1, parked_v=f1, now=flag, entering=flag, left=flag, v_before=f, changes=i,
                   clock=i1, seen=np.zeros((0, 0, 0), dtype=np.bool_))
 
 
@@ -558,8 +559,9 @@ def _replay_correct_py(P, w, k, f, fi):
                 w.target[b, i] = lane
                 w.elapsed[b, i] = np.nan
                 w.lane_changes[b, i] = R.changes[b, i]
-            if fixed or entering:
-                w.desired[b, i] = lane
+            if fixed:  # a driven vehicle yet to enter waits wanting its lane from entry on
+                waiting = not now and not R.left[b, i] and R.entry[i] >= 0
+                w.desired[b, i] = R.entry[i] if waiting else lane
             w.v[b, i], w.a[b, i], w.lane[b, i] = v, a, lane
             f[F_X, b, i], f[F_V, b, i], f[F_A, b, i] = w.x[b, i], v, a
             fi[I_LANE, b, i], fi[I_TARGET, b, i] = lane, w.target[b, i]

@@ -60,7 +60,8 @@ def scene_config(scene: Scene, base: Config | None = None) -> Config:
     recording, every other field from `base` (default: the defaults).
 
     Lanes and lane width from the mapped road; the road length covers the reference line and
-    every recorded position; vehicles.length and collision.d_safe (which the defaults tie
+    every recorded position; vehicles.initial_lanes each vehicle's lane at entry (what a lane
+    changer's target lane must be adjacent to); vehicles.length and collision.d_safe (which the defaults tie
     together) the median recorded length; collision.lateral_threshold 1 mm below the lane width
     (the defaults make them equal: vehicles side by side in adjacent lanes never touch, and the
     1 mm keeps that true of lane centres k * width in floating point); dynamics.v_max at least
@@ -72,6 +73,7 @@ def scene_config(scene: Scene, base: Config | None = None) -> Config:
     length = round(float(np.median(tr.length)), 4)
     top = float(np.nanmax(tr.v)) if np.isfinite(tr.v).any() else 0.0
     far = float(np.nanmax(tr.s)) if np.isfinite(tr.s).any() else 0.0
+    entry = np.maximum(tr.lane[tr.present.argmax(axis=0), np.arange(tr.n_vehicles)], 0)
     config = dataclasses.replace(
         base,
         scenario=Scenario(name=scene.name, description=f"CommonRoad scene {scene.path.name} "
@@ -80,7 +82,8 @@ def scene_config(scene: Scene, base: Config | None = None) -> Config:
                                  lane_width=round(road.lane_width, 4),
                                  length=round(max(road.length, far), 3), periodic=False),
         vehicles=dataclasses.replace(base.vehicles, n_vehicles=tr.n_vehicles, length=length,
-                                     width=round(float(np.median(tr.width)), 4), initial_lanes=(),
+                                     width=round(float(np.median(tr.width)), 4),
+                                     initial_lanes=tuple(int(k) for k in entry),
                                      lane_changers=(), target_lanes=(), placement="platoon"),
         dynamics=dataclasses.replace(base.dynamics, dt=tr.dt, duration=tr.n_steps * tr.dt,
                                      v_max=max(base.dynamics.v_max, math.ceil(top) + 1.0)),
@@ -178,6 +181,18 @@ def scene_policy(config: Config, policy: str, names: list[str], tracks) -> objec
     return Mixed(policy, config, tuple(distinct), built, masks)
 
 
+def lane_wishes(config: Config, replayed: np.ndarray) -> np.ndarray:
+    """(vehicles,) the lane each driven lane changer (`vehicles.lane_changers`, `target_lanes`)
+    intends to reach from its entry on, -1 for the others: a driven vehicle changes lanes as on
+    the highway (the gap-acceptance rule, or MOBIL for IDM); a replayed one keeps its recording."""
+    wish = np.full(len(replayed), -1, dtype=np.int64)
+    veh = config.vehicles
+    for av, lane in zip(veh.lane_changers, veh.target_lanes, strict=True):
+        if not replayed[av - 1]:
+            wish[av - 1] = lane
+    return wish
+
+
 def parked_speeds(v: np.ndarray, present: np.ndarray) -> np.ndarray:
     """(steps + 1,) m/s: the mean speed of the vehicles present at each step (0 where none), with
     the bits of numpy's mean of each step's present speeds (`Replayer._parked_speed`): the
@@ -201,6 +216,10 @@ class Replayer:
     dt: float
     road_end: float  # m: a driven vehicle leaves once its x passes it
     n_lanes: int
+    # (vehicles,) the lane a driven lane changer intends to reach from its entry, -1 for none
+    # (`lane_wishes`); None: no lane changer
+    wish: np.ndarray | None = None
+    entry: np.ndarray = field(init=False)  # (vehicles,) a driven vehicle's desired lane, or -1
     present: np.ndarray = field(init=False)  # (steps + 1, vehicles): who is on the road
     _now: np.ndarray = field(init=False)
     _entering: np.ndarray = field(init=False)
@@ -218,6 +237,12 @@ class Replayer:
         self.first = tr.present.argmax(axis=0)
         self.park = PARK - PARK_SPACING * np.arange(tr.n_vehicles)
         self.park_lane = self.n_lanes + np.arange(tr.n_vehicles, dtype=np.int64)
+        if self.wish is None:
+            self.wish = np.full(tr.n_vehicles, -1, dtype=np.int64)
+        # The lane a driven vehicle wants from its entry (its lane then, or a lane changer's
+        # target), also while it waits parked: it enters wanting it, not its parking lane.
+        entry_lane = tr.lane[self.first, np.arange(tr.n_vehicles)]
+        self.entry = np.where(self.replayed, -1, np.where(self.wish >= 0, self.wish, entry_lane))
 
     def initial(self, config: Config, seed: int = 0) -> State:
         """The state at t = 0: recorded positions, lanes and speeds; absent vehicles parked."""
@@ -227,8 +252,9 @@ class Replayer:
         x = np.where(here, tr.s[0], self.park)[None]
         lane = np.where(here, tr.lane[0], self.park_lane)[None].astype(np.int64)
         v = np.where(here, tr.v[0], self._parked_speed(0))[None]
+        desired = np.where(self.entry >= 0, self.entry, lane)
         return dataclasses.replace(state, x=x, v=v, lane=lane, target_lane=lane.copy(),
-                                   desired_lane=lane.copy(), lc_elapsed=np.full(x.shape, np.nan))
+                                   desired_lane=desired, lc_elapsed=np.full(x.shape, np.nan))
 
     def _parked_speed(self, t: int) -> float:
         v = self.tracks.v[t][self.tracks.present[t]]
@@ -248,7 +274,8 @@ class Replayer:
             present=np.ascontiguousarray(tr.present, dtype=np.bool_),
             replayed=np.ascontiguousarray(self.replayed, dtype=np.bool_),
             first=self.first.astype(np.int64), park=self.park.astype(float),
-            park_lane=self.park_lane, parked_v=parked_speeds(tr.v, tr.present),
+            park_lane=self.park_lane, entry=self.entry.astype(np.int64),
+            parked_v=parked_speeds(tr.v, tr.present),
             now=tr.present[:1].copy(), entering=np.zeros((1, n), np.bool_),
             left=np.zeros((1, n), np.bool_), v_before=np.zeros((1, n)),
             changes=np.zeros((1, n), np.int64), clock=np.zeros(1, np.int64),
@@ -306,7 +333,8 @@ class Replayer:
         lane = np.where(rep, tr.lane[nxt], lane)
         fixed = rep | ~now
         target = np.where(fixed, lane, state.target_lane[0])
-        desired = np.where(fixed | entering, lane, state.desired_lane[0])
+        waiting = ~now & ~self._left & (self.entry >= 0)  # a driven vehicle yet to enter
+        desired = np.where(fixed, np.where(waiting, self.entry, lane), state.desired_lane[0])
         elapsed = np.where(fixed, np.nan, state.lc_elapsed[0])
         changes = np.where(fixed, self._lane_changes, state.lane_changes[0])
         return dataclasses.replace(state, x=x[None], v=v[None], a=a[None], lane=lane[None],
@@ -332,8 +360,9 @@ def scene_batch(config: Config, scene: Scene, policy, names: list[str],
     `names`) and who was on the road at each step, bool (steps + 1, vehicles): on the compiled
     step where it follows the scene (fused.supports), else the numpy step with the hooks."""
     tr, seed = scene.tracks, config.run.seed
-    hooks = Replayer(tr, np.array([d == REPLAY for d in names]), config.dynamics.dt,
-                     config.road.length, config.road.n_lanes)
+    replayed = np.array([d == REPLAY for d in names])
+    hooks = Replayer(tr, replayed, config.dynamics.dt, config.road.length, config.road.n_lanes,
+                     lane_wishes(config, replayed))
     batch = simulate_batch(config, policy, seed, np.zeros(1, dtype=np.int64), on_step,
                            advance=hooks.advance, initial=hooks.initial(config, seed),
                            correct=hooks.correct, replay=hooks.compiled())
