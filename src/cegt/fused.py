@@ -36,8 +36,12 @@ What depends on the draws alone is made for a block of steps beforehand: the nor
 form of eq. 17 both paths decide with); the recorded P_imitation (numpy's tanh) is made
 afterwards. Used when the kernels are on, the motion is the engine's own (not SUMO's), the causal
 window never wraps within the run and no reading switch is set (`supports`); everything else
-takes `simulate.step`. Nash and Stackelberg decide through their per-run deciders
-(policies/nash.py, stackelberg.py: `_play`), the same functions their numpy `decide` loops over.
+takes `simulate.step`. A recorded scene (cegt.realtraffic) comes as a `Replay`: its replayed
+vehicles are Drive.REPLAY, and three guarded hooks (`_replay_advance` in phase 1,
+`_replay_decide` in phase 3, `_replay_correct` after phase 7) do what the numpy step's outside
+hooks `advance` and `correct` (realtraffic.replay.Replayer) do. Nash and Stackelberg decide
+through their per-run deciders (policies/nash.py, stackelberg.py: `_play`), the same functions
+their numpy `decide` loops over.
 """
 
 from __future__ import annotations
@@ -1076,7 +1080,8 @@ class Loop:
     policy's drivers. `clock` (runs,) is each run's step: all equal, or, when `state.step` is a
     (runs,) array (the RL environments, whose rows restart one at a time: `restart`), a clock
     per run, whose draws are those each run gets alone at its step (random.uniform_rows); then
-    `step_index` counts the steps the loop advanced.
+    `step_index` counts the steps the loop advanced. `replay` (a Replay) is the recorded scene
+    the batch follows (its clock is the Loop's).
     """
 
     def __init__(self, config: Config, policy, seed: int, runs: np.ndarray, state,
