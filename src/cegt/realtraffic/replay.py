@@ -36,13 +36,14 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
+from .. import fused
 from ..config import Config, ConfigError, Scenario, validate
 from ..policies import registry
 from ..policies.base import Decision, DecisionKind, Observation
 from ..policies.mixed import Mixed
 from ..random import Draws, Purpose, uniform
 from ..results import Results, concat, tables, version, write_manifest, write_text
-from ..simulate import simulate_batch
+from ..simulate import BatchResult, simulate_batch
 from ..state import State, initial_state
 from .extra import SceneError
 from .load import Scene
@@ -59,7 +60,8 @@ def scene_config(scene: Scene, base: Config | None = None) -> Config:
     recording, every other field from `base` (default: the defaults).
 
     Lanes and lane width from the mapped road; the road length covers the reference line and
-    every recorded position; vehicles.length and collision.d_safe (which the defaults tie
+    every recorded position; vehicles.initial_lanes each vehicle's lane at entry (what a lane
+    changer's target lane must be adjacent to); vehicles.length and collision.d_safe (which the defaults tie
     together) the median recorded length; collision.lateral_threshold 1 mm below the lane width
     (the defaults make them equal: vehicles side by side in adjacent lanes never touch, and the
     1 mm keeps that true of lane centres k * width in floating point); dynamics.v_max at least
@@ -71,6 +73,7 @@ def scene_config(scene: Scene, base: Config | None = None) -> Config:
     length = round(float(np.median(tr.length)), 4)
     top = float(np.nanmax(tr.v)) if np.isfinite(tr.v).any() else 0.0
     far = float(np.nanmax(tr.s)) if np.isfinite(tr.s).any() else 0.0
+    entry = np.maximum(tr.lane[tr.present.argmax(axis=0), np.arange(tr.n_vehicles)], 0)
     config = dataclasses.replace(
         base,
         scenario=Scenario(name=scene.name, description=f"CommonRoad scene {scene.path.name} "
@@ -79,7 +82,8 @@ def scene_config(scene: Scene, base: Config | None = None) -> Config:
                                  lane_width=round(road.lane_width, 4),
                                  length=round(max(road.length, far), 3), periodic=False),
         vehicles=dataclasses.replace(base.vehicles, n_vehicles=tr.n_vehicles, length=length,
-                                     width=round(float(np.median(tr.width)), 4), initial_lanes=(),
+                                     width=round(float(np.median(tr.width)), 4),
+                                     initial_lanes=tuple(int(k) for k in entry),
                                      lane_changers=(), target_lanes=(), placement="platoon"),
         dynamics=dataclasses.replace(base.dynamics, dt=tr.dt, duration=tr.n_steps * tr.dt,
                                      v_max=max(base.dynamics.v_max, math.ceil(top) + 1.0)),
@@ -149,9 +153,10 @@ def driver_names(scene: Scene, policy: str, controlled: np.ndarray, background: 
 
 
 @dataclass(frozen=True)
-class ReplayDriver:
+class ReplayDriver(fused.Recorded):
     """Target speed = the recorded speed of the next step (the engine's speed is then set to it
-    exactly by `Replayer.correct`); where the vehicle has no recorded state, its current speed."""
+    exactly by `Replayer.correct`); where the vehicle has no recorded state, its current speed.
+    The compiled step decides the same from the batch's `fused.Replay` (Drive.REPLAY)."""
 
     v: np.ndarray  # (steps + 1, vehicles) recorded speeds, NaN where absent
     name: str = REPLAY
@@ -163,29 +168,43 @@ class ReplayDriver:
                         kind=np.full(obs.shape, DecisionKind.EXTERNAL, dtype=np.int8))
 
 
-@dataclass(frozen=True)
-class Bound:
-    """A `Mixed` whose masks are the scene's assignment (simulate_batch would redraw a Mixed's)."""
-
-    mixed: Mixed
-    name: str
-
-    def decide(self, obs: Observation, draws: Draws) -> Decision:
-        return self.mixed.decide(obs, draws)
-
-
 def scene_policy(config: Config, policy: str, names: list[str], tracks) -> object:
-    """The policy object of a scene run: one driver per distinct name in `names`."""
+    """The policy object of a scene run: one driver per distinct name in `names`; several (or
+    the replay) as a `Mixed` bound to the scene's assignment (which simulate_batch keeps)."""
     distinct = list(dict.fromkeys(names))
     built = tuple(ReplayDriver(tracks.v) if name == REPLAY else registry.build(name, config)
                   for name in distinct)
-    if len(built) == 1:
-        return built[0] if distinct[0] != REPLAY else Bound(
-            Mixed(policy, config, tuple(distinct), built,
-                  (np.ones((1, len(names)), bool),)), policy)
+    if len(built) == 1 and distinct[0] != REPLAY:
+        return built[0]
     arr = np.array(names)
     masks = tuple((arr == name)[None, :] for name in distinct)
-    return Bound(Mixed(policy, config, tuple(distinct), built, masks), policy)
+    return Mixed(policy, config, tuple(distinct), built, masks)
+
+
+def lane_wishes(config: Config, replayed: np.ndarray) -> np.ndarray:
+    """(vehicles,) the lane each driven lane changer (`vehicles.lane_changers`, `target_lanes`)
+    intends to reach from its entry on, -1 for the others: a driven vehicle changes lanes as on
+    the highway (the gap-acceptance rule, or MOBIL for IDM); a replayed one keeps its recording."""
+    wish = np.full(len(replayed), -1, dtype=np.int64)
+    veh = config.vehicles
+    for av, lane in zip(veh.lane_changers, veh.target_lanes, strict=True):
+        if not replayed[av - 1]:
+            wish[av - 1] = lane
+    return wish
+
+
+def parked_speeds(v: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """(steps + 1,) m/s: the mean speed of the vehicles present at each step (0 where none), with
+    the bits of numpy's mean of each step's present speeds (`Replayer._parked_speed`): the
+    present speeds moved to the front of their row, each row summed over its count."""
+    count = present.sum(axis=1)
+    front = np.take_along_axis(np.nan_to_num(v), np.argsort(~present, axis=1, kind="stable"),
+                               axis=1)
+    out = np.zeros(len(v))
+    for m in np.unique(count[count > 0]):  # one pairwise sum per distinct count, as v.mean()
+        rows = count == m
+        out[rows] = front[rows, :m].sum(axis=1) / m
+    return out
 
 
 @dataclass
@@ -197,6 +216,10 @@ class Replayer:
     dt: float
     road_end: float  # m: a driven vehicle leaves once its x passes it
     n_lanes: int
+    # (vehicles,) the lane a driven lane changer intends to reach from its entry, -1 for none
+    # (`lane_wishes`); None: no lane changer
+    wish: np.ndarray | None = None
+    entry: np.ndarray = field(init=False)  # (vehicles,) a driven vehicle's desired lane, or -1
     present: np.ndarray = field(init=False)  # (steps + 1, vehicles): who is on the road
     _now: np.ndarray = field(init=False)
     _entering: np.ndarray = field(init=False)
@@ -214,6 +237,12 @@ class Replayer:
         self.first = tr.present.argmax(axis=0)
         self.park = PARK - PARK_SPACING * np.arange(tr.n_vehicles)
         self.park_lane = self.n_lanes + np.arange(tr.n_vehicles, dtype=np.int64)
+        if self.wish is None:
+            self.wish = np.full(tr.n_vehicles, -1, dtype=np.int64)
+        # The lane a driven vehicle wants from its entry (its lane then, or a lane changer's
+        # target), also while it waits parked: it enters wanting it, not its parking lane.
+        entry_lane = tr.lane[self.first, np.arange(tr.n_vehicles)]
+        self.entry = np.where(self.replayed, -1, np.where(self.wish >= 0, self.wish, entry_lane))
 
     def initial(self, config: Config, seed: int = 0) -> State:
         """The state at t = 0: recorded positions, lanes and speeds; absent vehicles parked."""
@@ -223,12 +252,34 @@ class Replayer:
         x = np.where(here, tr.s[0], self.park)[None]
         lane = np.where(here, tr.lane[0], self.park_lane)[None].astype(np.int64)
         v = np.where(here, tr.v[0], self._parked_speed(0))[None]
+        desired = np.where(self.entry >= 0, self.entry, lane)
         return dataclasses.replace(state, x=x, v=v, lane=lane, target_lane=lane.copy(),
-                                   desired_lane=lane.copy(), lc_elapsed=np.full(x.shape, np.nan))
+                                   desired_lane=desired, lc_elapsed=np.full(x.shape, np.nan))
 
     def _parked_speed(self, t: int) -> float:
         v = self.tracks.v[t][self.tracks.present[t]]
         return float(v.mean()) if v.size else 0.0
+
+    def compiled(self) -> fused.Replay:
+        """The same scene for the compiled step (one run): the recording as arrays, the parked
+        speed of every step made beforehand (`parked_speeds`); the presence it finds is written
+        to `present`."""
+        tr, n = self.tracks, self.tracks.n_vehicles
+        return fused.Replay(
+            on=True, last=int(tr.n_steps), road_end=float(self.road_end),
+            s=np.ascontiguousarray(np.nan_to_num(tr.s), dtype=float),
+            v=np.ascontiguousarray(tr.v, dtype=float),
+            v0=np.ascontiguousarray(np.nan_to_num(tr.v), dtype=float),
+            lane=np.ascontiguousarray(tr.lane, dtype=np.int64),
+            present=np.ascontiguousarray(tr.present, dtype=np.bool_),
+            replayed=np.ascontiguousarray(self.replayed, dtype=np.bool_),
+            first=self.first.astype(np.int64), park=self.park.astype(float),
+            park_lane=self.park_lane, entry=self.entry.astype(np.int64),
+            parked_v=parked_speeds(tr.v, tr.present),
+            now=tr.present[:1].copy(), entering=np.zeros((1, n), np.bool_),
+            left=np.zeros((1, n), np.bool_), v_before=np.zeros((1, n)),
+            changes=np.zeros((1, n), np.int64), clock=np.zeros(1, np.int64),
+            seen=self.present[:, None, :])
 
     def advance(self, state: State) -> State:
         """x(t+1) and lanes: replayed vehicles from the recording, driven ones by eq. 1, absent
@@ -282,7 +333,8 @@ class Replayer:
         lane = np.where(rep, tr.lane[nxt], lane)
         fixed = rep | ~now
         target = np.where(fixed, lane, state.target_lane[0])
-        desired = np.where(fixed | entering, lane, state.desired_lane[0])
+        waiting = ~now & ~self._left & (self.entry >= 0)  # a driven vehicle yet to enter
+        desired = np.where(fixed, np.where(waiting, self.entry, lane), state.desired_lane[0])
         elapsed = np.where(fixed, np.nan, state.lc_elapsed[0])
         changes = np.where(fixed, self._lane_changes, state.lane_changes[0])
         return dataclasses.replace(state, x=x[None], v=v[None], a=a[None], lane=lane[None],
@@ -300,6 +352,21 @@ class SceneRun:
     drivers: dict[str, list[str]]
     controlled: np.ndarray
     background: str
+
+
+def scene_batch(config: Config, scene: Scene, policy, names: list[str],
+                on_step: Callable[[], None] | None = None) -> tuple[BatchResult, np.ndarray]:
+    """One policy's run of the scene (`policy` from scene_policy, each vehicle's driver in
+    `names`) and who was on the road at each step, bool (steps + 1, vehicles): on the compiled
+    step where it follows the scene (fused.supports), else the numpy step with the hooks."""
+    tr, seed = scene.tracks, config.run.seed
+    replayed = np.array([d == REPLAY for d in names])
+    hooks = Replayer(tr, replayed, config.dynamics.dt, config.road.length, config.road.n_lanes,
+                     lane_wishes(config, replayed))
+    batch = simulate_batch(config, policy, seed, np.zeros(1, dtype=np.int64), on_step,
+                           advance=hooks.advance, initial=hooks.initial(config, seed),
+                           correct=hooks.correct, replay=hooks.compiled())
+    return batch, hooks.present
 
 
 def simulate_scene(scene: Scene, policies: list[str] | tuple[str, ...], controlled: str = "ego",
@@ -330,27 +397,21 @@ def simulate_scene(scene: Scene, policies: list[str] | tuple[str, ...], controll
     objects = {name: scene_policy(config, name, plans[name], tr) for name in names}  # may raise
     parts, present = [], {}
     seed = config.run.seed
-    runs = np.zeros(1, dtype=np.int64)
     for name in names:
-        replayed = np.array([d == REPLAY for d in plans[name]])
-        hooks = Replayer(tr, replayed, config.dynamics.dt, config.road.length,
-                         config.road.n_lanes)
         on_step = None if progress is None else (lambda: progress(tr.n_vehicles))
-        batch = simulate_batch(config, objects[name], seed, runs, on_step,
-                               advance=hooks.advance, initial=hooks.initial(config, seed),
-                               correct=hooks.correct)
+        batch, on_road = scene_batch(config, scene, objects[name], plans[name], on_step)
         part = tables(config, name, batch, seed, names)
         batch.release()
         traj = part["trajectories"]
         steps = traj["step"].to_numpy()
         vehicle = traj["vehicle"].to_numpy() - 1
-        traj["present"] = hooks.present[:config.n_steps + 1][steps, vehicle]
+        traj["present"] = on_road[:config.n_steps + 1][steps, vehicle]
         categories = list(dict.fromkeys([*names, REPLAY, "idm"]))
         codes = np.array([categories.index(d) for d in plans[name]])
         traj["driver"] = pd.Categorical.from_codes(codes[vehicle], categories=categories)
         part["vehicles"]["driver"] = pd.Categorical.from_codes(
             codes[part["vehicles"]["vehicle"].to_numpy() - 1], categories=categories)
-        present[name] = hooks.present
+        present[name] = on_road
         parts.append(part)
     results = Results(config=config, version=version(), **concat(parts))
     return SceneRun(scene=scene, results=results, drivers=plans, controlled=mask,
