@@ -59,6 +59,8 @@ from .policies.idm import _acceleration as _idm_acceleration
 from .policies.mixed import Mixed
 from .policies import nash, predict, stackelberg
 from .policies.nash import Nash
+from .policies import scripted
+from .policies.scripted import Scripted
 from .policies.stackelberg import Stackelberg
 from .random import Draws, Purpose
 from .random import _normal_rows_compiled as _normal_rows
@@ -98,6 +100,7 @@ R_PAIRS, R_EVENTS = _R["colliding_pairs"], _R["collision_events"]
 
 IMITATION, MUTATION = int(DecisionKind.IMITATION), int(DecisionKind.MUTATION)
 IDM = int(DecisionKind.IDM)
+EXTERNAL = int(DecisionKind.EXTERNAL)
 
 
 # ---------------------------------------------------------------- who drives a vehicle
@@ -112,12 +115,16 @@ class Drive(IntEnum):
     OUTSIDE = 3  # any other driver: decided in Python between the two halves of a step
     NASH = 4  # the per-run decider of policies/nash.py
     STACKELBERG = 5  # the per-run decider of policies/stackelberg.py
+    SCRIPTED = 6  # the speed profile of policies/scripted.py (`Script`)
 
 
 _CEGT, _EGT, _IDM, _OUTSIDE = int(Drive.CEGT), int(Drive.EGT), int(Drive.IDM), int(Drive.OUTSIDE)
 _NASH, _STACKELBERG = int(Drive.NASH), int(Drive.STACKELBERG)
+_SCRIPTED = int(Drive.SCRIPTED)
+_CONSTANT, _BRAKE, _OSCILLATE, _CUT_IN = (scripted.PROFILES.index(name) for name in
+                                          ("constant", "brake", "oscillate", "cut_in"))
 _BUILT_IN = {CEGT: Drive.CEGT, EGT: Drive.EGT, IDMMobil: Drive.IDM, Nash: Drive.NASH,
-             Stackelberg: Drive.STACKELBERG}
+             Stackelberg: Drive.STACKELBERG, Scripted: Drive.SCRIPTED}
 
 
 def drive_of(policy) -> Drive | None:
@@ -261,9 +268,44 @@ class Work(NamedTuple):
     values: np.ndarray
 
 
+class Script(NamedTuple):
+    """The `scripted` driver's profile (config.Scripted; policies/scripted.py), as the compiled
+    decision reads it: the constants of `scripted.target_speed`, and the oscillation's target of
+    every step (time-only, made by numpy's sin: `scripted.oscillation`)."""
+
+    profile: int  # index in scripted.PROFILES
+    speed: float  # m/s
+    start: float  # s
+    low_speed: float  # m/s, brake
+    deceleration: float  # m/s^2, brake
+    resume_at: float  # s, brake: scripted.resume_at
+    resume: float  # m/s^2, brake
+    relative_speed: float  # m/s, cut_in
+    time_gap: float  # s, cut_in
+    approach: float  # s, cut_in
+    reach2: float  # m/s^2, cut_in: 2 scripted.reach
+    reference: int  # cut_in: the reference AV's vehicle index
+    wave: np.ndarray  # (steps,) m/s, oscillate: the target at step s (t = s dt)
+
+
+def script(config: Config, steps: int) -> Script:
+    """The scripted driver's constants, its oscillation made for steps 0 .. steps - 1."""
+    s, f = config.scripted, float
+    profile = scripted.PROFILES.index(s.profile)
+    wave = (scripted.oscillation(s, np.arange(steps, dtype=np.float64) * config.dynamics.dt)
+            if s.profile == "oscillate" else np.zeros(1))
+    return Script(profile=profile, speed=f(s.speed), start=f(s.start), low_speed=f(s.low_speed),
+                  deceleration=f(s.deceleration), resume_at=f(scripted.resume_at(s)),
+                  resume=f(s.resume), relative_speed=f(s.relative_speed),
+                  time_gap=f(s.time_gap), approach=f(s.approach),
+                  reach2=f(2.0 * scripted.reach(config)), reference=int(s.reference) - 1,
+                  wave=np.ascontiguousarray(wave, dtype=np.float64))
+
+
 class Games(NamedTuple):
     """What the game drivers' per-run deciders (policies/nash.py, stackelberg.py) need, and the
-    prediction of CEGT's and EGT's trial scoring (policies/predict.py, docs/model.md E1).
+    prediction of CEGT's and EGT's trial scoring (policies/predict.py, docs/model.md E1), and
+    the scripted driver's profile (`Script`).
 
     As `Nash.decide` and `Stackelberg.decide` do on the numpy step, a batch with a vehicle of a
     game driver has that game decided for every run, all vehicles playing (`everyone`), and each
@@ -284,6 +326,8 @@ class Games(NamedTuple):
     predicts: bool  # CEGT and EGT score trials under a prediction of the leader (not the paper's)
     prediction: tuple  # predict.PredictionConstants
     means: np.ndarray  # (H,) the leader's predicted mean speeds (predict._leader_means)
+    scripted: bool  # a vehicle of the batch is scripted's
+    script: Script  # its profile (`Script`)
 
 
 def games(config: Config, codes: np.ndarray, seed: int, runs: np.ndarray) -> Games:
@@ -300,7 +344,8 @@ def games(config: Config, codes: np.ndarray, seed: int, runs: np.ndarray) -> Gam
         everyone=np.ones(n, dtype=np.bool_), target=np.empty(n),
         kind=np.empty(n, dtype=np.int64), predicts=not predict.is_default(config),
         prediction=predict.prediction_constants(config),
-        means=np.empty(int(config.prediction.steps)))
+        means=np.empty(int(config.prediction.steps)), scripted=bool((codes == _SCRIPTED).any()),
+        script=script(config, config.n_steps + 2))
 
 
 def _play_py(w, k, g, b, game, diag):
@@ -536,7 +581,7 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
             elif code == _IDM:
                 k.a_c[b, i] = 0.0
                 any_idm = True
-            elif code == _NASH or code == _STACKELBERG:
+            elif code == _NASH or code == _STACKELBERG or code == _SCRIPTED:
                 k.a_c[b, i] = 0.0
             k.imitates[b, i] = imitates
             any_imitating = any_imitating or imitates
@@ -571,6 +616,9 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
                                            k.count[b])[8]
                 k.own_lc[b, i], k.lc_request[b, i] = True, request
                 continue
+            if code == _SCRIPTED:
+                _script(P, w, k, g.script, clock, b, i)
+                continue
             if k.imitates[b, i]:
                 k.target_speed[b, i] = v[k.best_j[b, i]] + P.sigma * imitation_noise[b, i]
                 k.kind[b, i] = IMITATION
@@ -593,6 +641,55 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
 
 
 _decide = _jit(_decide_py, _nrt=False)
+
+
+def _script_py(P, w, k, sc, clock, b, i):
+    """Vehicle i of run b driven by the scripted profile `sc` (Script): scripted.target_speed's
+    operations on one vehicle at t = (clock + 1) dt (np.maximum and np.minimum as numpy takes
+    them: the first operand where it is strictly beyond the second or NaN, else the second),
+    and Scripted.decide's decision (EXTERNAL, no P_imitation, its own lane changes: a cut-in's
+    from `start` on)."""
+    step = clock[b] + 1
+    t = float(step) * P.dt
+    v = w.v[b, i]
+    before = t < sc.start
+    if sc.profile == _CONSTANT:
+        target = sc.speed
+    elif sc.profile == _BRAKE:
+        if before:
+            target = sc.speed
+        elif t < sc.resume_at:
+            braking = v - sc.deceleration * P.dt
+            target = sc.low_speed if (sc.low_speed > braking or np.isnan(sc.low_speed)) \
+                else braking
+        else:
+            resuming = v + sc.resume * P.dt
+            target = sc.speed if (sc.speed < resuming or np.isnan(sc.speed)) else resuming
+    elif sc.profile == _OSCILLATE:
+        target = sc.wave[step]
+    elif before:  # _CUT_IN, steering to its place at `start`
+        x_ref, v_ref = k.x_new[b, sc.reference], w.v[b, sc.reference]
+        speed = v_ref + sc.relative_speed
+        left = sc.start - t
+        x_goal = (x_ref + P.length + sc.time_gap * v_ref
+                  - sc.relative_speed * (left if (left > 0.0 or np.isnan(left)) else 0.0))
+        error = x_goal - k.x_new[b, i]
+        size = abs(error)
+        by_time, by_bound = size / sc.approach, np.sqrt(sc.reach2 * size)
+        closing = by_time if (by_time < by_bound or np.isnan(by_time)) else by_bound
+        sign = (1.0 if error > 0 else (-1.0 if error < 0 else (0.0 if error == 0 else np.nan)))
+        steer = speed + sign * closing
+        target = steer if (steer > 0.0 or np.isnan(steer)) else 0.0
+    else:
+        target = v
+    k.target_speed[b, i] = target
+    k.kind[b, i] = EXTERNAL
+    k.p_imit[b, i] = np.nan
+    k.own_lc[b, i] = True
+    k.lc_request[b, i] = sc.profile == _CUT_IN and not before
+
+
+_script = _jit(_script_py, _nrt=False)
 
 
 def _observe_py(w, k):
@@ -1002,9 +1099,16 @@ class Loop:
             causal_noise = threshold = np.zeros((count, 1, 1))
         return steps, causal_noise, threshold, imitation_noise
 
+    def _cover(self, count: int) -> None:
+        """The scripted oscillation made for the next `count` steps of every run (`Script`)."""
+        last = int(self.clock.max()) + count + 1
+        if self.games.scripted and last >= self.games.script.wave.size > 1:
+            self.games = self.games._replace(script=script(self.config, 2 * last))
+
     def advance(self, recorder, count: int) -> None:
         """Advance `count` steps, recording them through `recorder`: in one compiled call, or,
         with outside drivers, step by step (`_step_outside`)."""
+        self._cover(count)
         if self.outside:
             for _ in range(count):
                 self._step_outside(recorder)
@@ -1068,6 +1172,7 @@ class Loop:
         on the whole batch (its Observation: copies of the working arrays), phases 4-7 compiled."""
         c, w, k = self.config, self.world, self.work
         b, n = w.x.shape
+        self._cover(1)
         steps, causal_noise, threshold, imitation_noise = self._draws(1)
         slots = recorder.reserve(steps)
         f, fi = recorder.floats[slots[0]], recorder.ints[slots[0]]

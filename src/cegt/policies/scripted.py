@@ -40,6 +40,23 @@ def profile_time(step, dt: float, runs: int) -> np.ndarray:
     return (np.asarray(step, dtype=np.float64) * dt).reshape(-1, 1) * np.ones((runs, 1))
 
 
+def resume_at(s) -> float:
+    """brake: the time in s the resumption starts (the stop over, then `hold` s)."""
+    return s.start + max(s.speed - s.low_speed, 0.0) / s.deceleration + s.hold
+
+
+def oscillation(s, t: np.ndarray) -> np.ndarray:
+    """oscillate: the target speed at times t (the compiled driver takes it from here too: the
+    same sin bits as numpy's, fused.script)."""
+    wave = s.speed + s.amplitude * np.sin(2.0 * np.pi * (t - s.start) / s.period)
+    return np.where(t < s.start, s.speed, np.maximum(0.0, wave))
+
+
+def reach(config: Config) -> float:
+    """cut_in: the m/s^2 of margin the approach may ask for (half the bounds of eq. 2)."""
+    return 0.5 * min(config.dynamics.a_max, -config.dynamics.a_min)
+
+
 def target_speed(config: Config, obs: Observation, t: np.ndarray) -> np.ndarray:
     """The profile's target speed of every vehicle (module docstring), (runs, vehicles) m/s."""
     s, dt = config.scripted, config.dynamics.dt
@@ -48,13 +65,11 @@ def target_speed(config: Config, obs: Observation, t: np.ndarray) -> np.ndarray:
     if s.profile == "constant":
         return np.full(obs.shape, s.speed)
     if s.profile == "brake":
-        stopped = s.start + max(s.speed - s.low_speed, 0.0) / s.deceleration
         braking = np.maximum(s.low_speed, v - s.deceleration * dt)
         resuming = np.minimum(s.speed, v + s.resume * dt)
-        return np.where(before, s.speed, np.where(t < stopped + s.hold, braking, resuming))
+        return np.where(before, s.speed, np.where(t < resume_at(s), braking, resuming))
     if s.profile == "oscillate":
-        wave = s.speed + s.amplitude * np.sin(2.0 * np.pi * (t - s.start) / s.period)
-        return np.where(before, s.speed, np.maximum(0.0, wave))
+        return oscillation(s, t)
     # cut_in
     ref = s.reference - 1
     x_ref, v_ref = obs.x[:, ref:ref + 1], obs.v[:, ref:ref + 1]
@@ -62,8 +77,7 @@ def target_speed(config: Config, obs: Observation, t: np.ndarray) -> np.ndarray:
     x_goal = (x_ref + config.vehicles.length + s.time_gap * v_ref
               - s.relative_speed * np.maximum(s.start - t, 0.0))
     error = x_goal - obs.x
-    reach = 0.5 * min(config.dynamics.a_max, -config.dynamics.a_min)  # m/s^2 of margin
-    closing = np.minimum(np.abs(error) / s.approach, np.sqrt(2.0 * reach * np.abs(error)))
+    closing = np.minimum(np.abs(error) / s.approach, np.sqrt(2.0 * reach(config) * np.abs(error)))
     steer = speed + np.sign(error) * closing
     return np.where(before, np.maximum(steer, 0.0), v)
 
