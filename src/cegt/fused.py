@@ -1,6 +1,6 @@
 """The compiled step: named phases of Algorithm 2 over the whole batch, each run's vehicles driven
-by their own driver (CEGT, EGT, IDM/MOBIL, Nash, Stackelberg compiled; any other driver decided
-from outside).
+by their own driver (CEGT, EGT, IDM/MOBIL, Nash, Stackelberg, scripted compiled; any other driver
+decided from outside).
 
 `simulate.step` composes numpy functions and the policy's `decide`; each of its few hundred calls
 costs microseconds of dispatch, which at a few vehicles per run is most of the step. Here the same
@@ -556,8 +556,9 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
     `imitation_noise` (eq. 21), the others the best trial speed (eq. 23-25). IDM (constants
     idm_c, mobil_c): v + a dt (policies.idm._acceleration) and MOBIL's lane-change requests
     (policies.idm._mobil_terms). Nash and Stackelberg (`g`, Games): their per-run deciders, the
-    diagnostics of run b into nash_diag[b], stackelberg_diag[b]. Vehicles of outside drivers are
-    left to them. `clock` (runs,): each run's step before this one (Loop.clock).
+    diagnostics of run b into nash_diag[b], stackelberg_diag[b]. Scripted: its profile (`_script`,
+    g.script). Vehicles of outside drivers are left to them. `clock` (runs,): each run's step
+    before this one (Loop.clock).
     """
     b_runs, n = w.x.shape
     nf = float(n)
