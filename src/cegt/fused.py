@@ -800,30 +800,51 @@ def _lane_change_starts_py(P, w, k, heads, runs, clock):
 _lane_change_starts = _jit(_lane_change_starts_py, _nrt=False)
 
 
+def _copy_py(source, out):
+    """out[:] = source, for 1-d arrays of the same size (no temporary: no runtime needed)."""
+    for m in range(source.size):
+        out[m] = source[m]
+
+
+_copy = _jit(_copy_py, _nrt=False)
+
+
 def _record_py(P, w, k, f, fi):
-    """7. The new state, and what is recorded of it (FLOAT_FIELDS, INT_FIELDS)."""
-    b_runs, n = w.x.shape
-    for b in range(b_runs):
-        for i in range(n):
-            xn, vn, rw = k.x_new[b, i], k.v_new[b, i], k.rw[b, i]
-            f[F_X, b, i], f[F_V, b, i] = xn, vn
-            f[F_A, b, i] = (vn - w.v[b, i]) / P.dt
-            w.a[b, i] = f[F_A, b, i]
-            f[F_REWARD, b, i] = rw
-            f[F_A_CAUSAL, b, i] = k.a_c[b, i]
-            w.cum_reward[b, i] = w.cum_reward[b, i] + rw
-            f[F_CUM_REWARD, b, i] = w.cum_reward[b, i]
-            f[F_INFLUENCE, b, i] = k.infl[b, i]
-            f[F_P_IMITATION, b, i] = k.p_imit[b, i]
-            fi[I_LANE, b, i], fi[I_TARGET, b, i] = k.ln[b, i], w.target[b, i]
-            fi[I_KIND, b, i] = k.kind[b, i]
-            fi[I_IN_COLLISION, b, i] = k.in_pairs[b, i] > 0
-            fi[I_CHANGING, b, i] = w.target[b, i] != k.ln[b, i]
-            fi[I_LANE_CHANGES, b, i] = w.lane_changes[b, i]
-            w.x[b, i], w.v[b, i] = xn, vn
-            w.lane[b, i] = k.ln[b, i]
-            w.reward[b, i] = rw
-            w.leader[b, i] = k.ldr[b, i]
+    """7. The new state, and what is recorded of it (FLOAT_FIELDS, INT_FIELDS): one flat loop over
+    the batch per field or two (few arrays a loop: the compiler vectorises it)."""
+    m_all = w.x.size
+    x_new, v_new, rw, ln = (k.x_new.reshape(-1), k.v_new.reshape(-1), k.rw.reshape(-1),
+                            k.ln.reshape(-1))
+    x, v, a, cum, target = (w.x.reshape(-1), w.v.reshape(-1), w.a.reshape(-1),
+                            w.cum_reward.reshape(-1), w.target.reshape(-1))
+    _copy(x_new, f[F_X].reshape(-1))
+    _copy(v_new, f[F_V].reshape(-1))
+    out_a = f[F_A].reshape(-1)
+    for m in range(m_all):
+        out_a[m] = (v_new[m] - v[m]) / P.dt
+    _copy(out_a, a)
+    _copy(rw, f[F_REWARD].reshape(-1))
+    _copy(k.a_c.reshape(-1), f[F_A_CAUSAL].reshape(-1))
+    for m in range(m_all):
+        cum[m] = cum[m] + rw[m]
+    _copy(cum, f[F_CUM_REWARD].reshape(-1))
+    _copy(k.infl.reshape(-1), f[F_INFLUENCE].reshape(-1))
+    _copy(k.p_imit.reshape(-1), f[F_P_IMITATION].reshape(-1))
+    _copy(ln, fi[I_LANE].reshape(-1))
+    _copy(target, fi[I_TARGET].reshape(-1))
+    _copy(k.kind.reshape(-1), fi[I_KIND].reshape(-1))
+    in_pairs, out_in = k.in_pairs.reshape(-1), fi[I_IN_COLLISION].reshape(-1)
+    for m in range(m_all):
+        out_in[m] = in_pairs[m] > 0
+    out_ch = fi[I_CHANGING].reshape(-1)
+    for m in range(m_all):
+        out_ch[m] = target[m] != ln[m]
+    _copy(w.lane_changes.reshape(-1), fi[I_LANE_CHANGES].reshape(-1))
+    _copy(x_new, x)
+    _copy(v_new, v)
+    _copy(ln, w.lane.reshape(-1))
+    _copy(rw, w.reward.reshape(-1))
+    _copy(k.ldr.reshape(-1), w.leader.reshape(-1))
 
 
 _record = _jit(_record_py, _nrt=False)
@@ -921,7 +942,7 @@ class Loop:
         self.offsets = np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step))
         self.path = tuple(np.ascontiguousarray(c) for c in
                           lanechange._unit_path(float(config.lane_change.duration)))
-        copy = np.array
+        copy = lambda a, dtype: np.array(a, dtype=dtype, order="C")  # noqa: E731 (flat loops)
         self.world = World(
             x=copy(state.x, dtype=float), v=copy(state.v, dtype=float),
             a=copy(state.a, dtype=float), lane=copy(state.lane, dtype=np.int64), target=copy(state.target_lane, dtype=np.int64),
