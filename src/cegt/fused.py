@@ -809,6 +809,15 @@ def _copy_py(source, out):
 _copy = _jit(_copy_py, _nrt=False)
 
 
+def _add_py(source, out):
+    """out += source, for 1-d arrays of the same size."""
+    for m in range(source.size):
+        out[m] += source[m]
+
+
+_add = _jit(_add_py, _nrt=False)
+
+
 def _record_py(P, w, k, f, fi):
     """7. The new state, and what is recorded of it (FLOAT_FIELDS, INT_FIELDS): one flat loop over
     the batch per field or two (few arrays a loop: the compiler vectorises it)."""
@@ -886,11 +895,12 @@ _after_decision = _jit(_after_decision_py)
 def _steps_py(P, w, k, codes, heads, runs, clock, keys, causal_noise, threshold,
               imitation_noise, offsets, path, idm_c, mobil_c, out_f, out_i, out_r, slots, at,
               ttc_threshold, v_sum, min_ttc, min_gap, below, any_below, imitation, evolutionary,
-              events_vehicle, g, nash_diag, stackelberg_diag):
+              events_vehicle, causal_sum, g, nash_diag, stackelberg_diag):
     """Steps clock + 1 .. clock + len(slots) of a batch without outside drivers (`clock`, each
     run's step, advanced in place): each written to out_f[slots[j]], out_i[slots[j]] and
     out_r[j] (the game drivers' diagnostics to nash_diag[j], stackelberg_diag[j]), and added to
-    the summaries' totals (metrics.Totals); returns the contact keys. `at` holds the positions
+    the summaries' totals (metrics.Totals, A_causal to `causal_sum` as Totals.add_causal adds
+    it); returns the contact keys. `at` holds the positions
     of v, ttc, gap (floats) and kind, events (ints) in the fields."""
     for j in range(slots.size):
         f, fi = out_f[slots[j]], out_i[slots[j]]
@@ -900,6 +910,7 @@ def _steps_py(P, w, k, codes, heads, runs, clock, keys, causal_noise, threshold,
         keys = _after_decision(P, w, k, heads, runs, clock, keys, f, fi, out_r[j], at,
                                ttc_threshold, v_sum, min_ttc, min_gap, below, any_below,
                                imitation, evolutionary, events_vehicle)
+        _add(k.a_c.reshape(-1), causal_sum.reshape(-1))
         for b in range(clock.size):
             clock[b] += 1
     return keys
@@ -1041,7 +1052,7 @@ class Loop:
                            recorder.ints, rows, slots, recorder.positions,
                            float(c.metrics.ttc_threshold), t.v_sum, t.min_ttc, t.min_gap, t.below,
                            t.any_below, t.imitation, t.evolutionary, t.events_vehicle,
-                           self.games, nash_diag, stackelberg_diag)
+                           t.causal_sum, self.games, nash_diag, stackelberg_diag)
         self.step_index += count
         self._p_imitation(recorder, slots)
         row = dict(zip(ROW_FIELDS, rows.transpose(1, 0, 2), strict=True))

@@ -449,23 +449,6 @@ class BatchResult:
         POOL.give(*storage)
 
 
-def _add_block_adjustment(config: Config, recorder: Recorder, noise: np.ndarray,
-                          c_bar_before: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """The compiled step's A_causal over the block it just committed (eq. 16), added to the
-    totals for `total_reward_no_causal`: from the causal noise that block used (fused.Loop's
-    draws, (steps, runs, vehicles)) and its rows' C_bar, with causal.adjustment's arithmetic, so
-    both paths add the same bits (tests/test_fused.py compares them); 0 outside `mask` (the CEGT
-    vehicles of a mix; None: every vehicle). Returns the block's last C_bar."""
-    c_bar = recorder.rows[-1]["c_bar"]  # (steps, runs)
-    before = np.concatenate([c_bar_before[None], c_bar[:-1]])
-    a_causal = causal.adjustment(config.causal.cm, noise, before)
-    if mask is not None:
-        a_causal = np.where(mask, a_causal, 0.0)
-    for k in range(len(a_causal)):
-        recorder.totals.add_causal(a_causal[k])
-    return c_bar[-1]
-
-
 def start(config: Config, seed: int, runs: np.ndarray) -> tuple[State, Neighbours]:
     """The state at t = 0 of the given runs, with each vehicle's leader, and its neighbours."""
     state = initial_state(config, seed, runs)
@@ -508,15 +491,11 @@ def simulate_batch(config: Config, policy: Policy, seed: int, runs: np.ndarray,
                  _snapshot(state, nb, y, vy, ay, None))
     if initial is None and correct is None and fused.supports(config, policy, advance):
         loop = fused.Loop(config, policy, seed, runs, state)
-        c_bar = np.zeros(b)  # C_bar of the step before the block
         while loop.step_index < config.n_steps:
             # With outside drivers a step at a time (each decided in Python between two halves).
             count = 1 if loop.outside else recorder.room(
                 loop.step_index + 1, min(fused.BLOCK, config.n_steps - loop.step_index))
-            loop.advance(recorder, count)
-            if loop.cegt and not loop.outside:  # (with outside drivers: added step by step)
-                c_bar = _add_block_adjustment(config, recorder, loop.draws[1, :count], c_bar,
-                                              loop.cegt_mask)
+            loop.advance(recorder, count)  # (A_causal added to the totals, as `add` does)
             if on_step is not None:
                 for _ in range(count):
                     on_step()
