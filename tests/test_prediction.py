@@ -16,14 +16,15 @@ import pandas as pd
 import pytest
 
 import cegt
-from cegt import fused, kernels
+from cegt import fused, kernels, rewards
 from cegt.cli import main
 from cegt.config import Config, ConfigError, apply_overrides, from_dict, readings_set
+from cegt.dynamics import contact_distance
 from cegt.policies import cegt as cegt_policy
 from cegt.policies import predict
 from cegt.policies.base import Observation, trial_offsets
 from cegt.policies.registry import build
-from cegt.rewards import look_ahead, speed_ratio, trial_terms
+from cegt.rewards import look_ahead
 from cegt.simulate import simulate_batch
 
 from .conftest import with_
@@ -49,15 +50,18 @@ def _random_obs(rng, b: int, n: int) -> Observation:
 
 
 def _todays_scores(obs: Observation, config: Config, trials, a_causal):
-    """score_trials as it was before the prediction: rewards.trial_terms (d = g + (v_l - t) h)."""
-    n = obs.shape[1]
+    """score_trials as it was before the prediction: the reward terms of the trial at d = g +
+    (v_l - t) h, composed as numpy arrays."""
+    n, r, veh = obs.shape[1], config.rewards, config.vehicles
     v_avg = (obs.v.sum(axis=1)[:, None, None] - obs.v[..., None] + trials) / n
-    terms = trial_terms(config, obs.gap[..., None], obs.v_leader[..., None], trials,
-                        speed_ratio(trials, v_avg))
-    collision = terms["collision"] if config.rewards.penalty_in_trials else \
-        np.zeros_like(terms["collision"])
-    score = (terms["safety"] + terms["efficiency"] + collision
-             + (obs.cooperation + a_causal)[..., None])
+    d = rewards.predicted_gap(obs.gap[..., None], obs.v_leader[..., None], trials,
+                              look_ahead(config))
+    reach = contact_distance(config.collision.d_safe, veh.length, config.collision.distance)
+    collision = np.where(rewards.contact_predicted(d, reach, veh.length), r.collision_penalty, 0.0)
+    if not r.penalty_in_trials:
+        collision = np.zeros_like(collision)
+    score = (rewards.safety(d, r.safety_base) + rewards.efficiency(trials, v_avg, r.efficiency_base)
+             + collision + (obs.cooperation + a_causal)[..., None])
     feasible = (trials >= config.dynamics.v_min) & (trials <= config.dynamics.v_max)
     return np.where(feasible, score, -np.inf)
 

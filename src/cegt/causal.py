@@ -8,6 +8,12 @@ eq. 7 and 9 cancels in a correlation. The co-moments are updated with Welford's 
 (Welford 1962; Chan, Golub and LeVeque 1983 for the co-moment), so no history is re-read; with a
 finite `causal.window` a ring buffer holds the window, whose moments are merged from
 blocks (never by removing a sample).
+
+Each equation is one function of single values: Welford's update (`welford`, branch-free, so the
+same function over arrays), the correlation (`_influence_py`), A_causal (`adjustment_of`), the
+imitation threshold (`_threshold_py`), E_causal (`_effectiveness_py`) and the mean total reward
+before a step (`_mean_total_py`); their compiled one-value forms (`*_at`) are what cegt.fused
+inlines, and their array forms (jit.elementwise) what the numpy step calls.
 """
 
 from __future__ import annotations
@@ -16,7 +22,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .random import log_positive
+from .jit import elementwise, jit
+from .random import _log
+
+REL_TOL = 1e-12  # a variance below this fraction of n * mean^2 is rounding noise (D1)
 
 
 @dataclass(frozen=True)
@@ -56,14 +65,22 @@ def _add(m: Moments, p: np.ndarray, r: np.ndarray) -> Moments:
     elif np.ndim(m.n):  # a count per run (runs, 1): a run restarted (n = 0) shifts anew
         m = replace(m, shift_p=np.where(m.n == 0, p, m.shift_p),
                     shift_r=np.where(m.n == 0, r, m.shift_r))
-    p, r = p - m.shift_p, r - m.shift_r
     n = m.n + 1
-    dp = p - m.mean_p
-    dr = r - m.mean_r
-    mean_p = m.mean_p + dp / n
-    mean_r = m.mean_r + dr / n
-    return replace(m, n=n, mean_p=mean_p, mean_r=mean_r, m2_p=m.m2_p + dp * (p - mean_p),
-                   m2_r=m.m2_r + dr * (r - mean_r), c_pr=m.c_pr + dp * (r - mean_r))
+    mean_p, mean_r, m2_p, m2_r, c_pr = welford(n, p, r, m.shift_p, m.shift_r, m.mean_p, m.mean_r,
+                                               m.m2_p, m.m2_r, m.c_pr)
+    return replace(m, n=n, mean_p=mean_p, mean_r=mean_r, m2_p=m2_p, m2_r=m2_r, c_pr=c_pr)
+
+
+def welford(n, p, r, shift_p, shift_r, mean_p, mean_r, m2_p, m2_r, c_pr):
+    """Welford's update (eq. 6-9, D2) by the sample (p, r), taken relative to the shifts, to n
+    samples: the new means, centred second moments and co-moment. Arrays or single values
+    (branch-free: the one form of both; `welford_at` compiled)."""
+    p, r = p - shift_p, r - shift_r
+    dp = p - mean_p
+    dr = r - mean_r
+    mean_p = mean_p + dp / n
+    mean_r = mean_r + dr / n
+    return mean_p, mean_r, m2_p + dp * (p - mean_p), m2_r + dr * (r - mean_r), c_pr + dp * (r - mean_r)
 
 
 def _merge(a: Moments, b: Moments) -> Moments:
@@ -111,35 +128,49 @@ def update(m: Moments, p: np.ndarray, r: np.ndarray, seen: int) -> Moments:
     return replace(current, ring_p=m.ring_p, ring_r=m.ring_r, back=back, suffix=suffix)
 
 
-def influence(m: Moments, w_c: float, rel_tol: float = 1e-12) -> np.ndarray:
-    """C_i = w_c * Pearson(p, r) (eq. 5-6); 0 with fewer than 3 samples or a (near-)zero variance.
+def _influence_py(n, mean_p, mean_r, shift_p, shift_r, m2_p, m2_r, c_pr, w_c, rel_tol):
+    """C_i = w_c * Pearson(p, r) of one vehicle's moments (eq. 5-6); 0 with fewer than 3
+    samples or a variance below `rel_tol` of n times the squared mean (rounding noise)."""
+    if n < 3:
+        return w_c * 0.0
+    mp, mr = mean_p + shift_p, mean_r + shift_r
+    floor_p = rel_tol * n * (mp * mp if mp * mp > 1e-300 else 1e-300)
+    floor_r = rel_tol * n * (mr * mr if mr * mr > 1e-300 else 1e-300)
+    corr = 0.0
+    if m2_p > floor_p and m2_r > floor_r:
+        corr = c_pr / np.sqrt(m2_p * m2_r)
+        corr = corr if corr > -1.0 else -1.0
+        corr = corr if corr < 1.0 else 1.0
+    return w_c * corr
 
-    A variance counts as zero when it is below `rel_tol` of the squared mean (rounding noise).
-    """
+
+_influence = elementwise(_influence_py, ["float64(int64" + ", float64" * 9 + ")"])
+
+
+def influence(m: Moments, w_c: float, rel_tol: float = REL_TOL) -> np.ndarray:
+    """C_i of every vehicle (`_influence_py`); n may be one count per run, (runs, 1)."""
     if np.ndim(m.n) == 0 and m.n < 3:
         return np.zeros_like(m.mean_p)
-    floor_p = rel_tol * m.n * np.maximum((m.mean_p + m.shift_p) ** 2, 1e-300)
-    floor_r = rel_tol * m.n * np.maximum((m.mean_r + m.shift_r) ** 2, 1e-300)
-    ok = (m.m2_p > floor_p) & (m.m2_r > floor_r)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = np.where(ok, m.c_pr / np.sqrt(np.where(ok, m.m2_p * m.m2_r, 1.0)), 0.0)
-    if np.ndim(m.n):  # a count per run (runs, 1): runs with fewer than 3 samples have none
-        corr = np.where(m.n < 3, 0.0, corr)
-    return w_c * np.clip(corr, -1.0, 1.0)
+    return _influence(m.n, m.mean_p, m.mean_r, m.shift_p, m.shift_r, m.m2_p, m.m2_r, m.c_pr, w_c,
+                      rel_tol)
+
+
+def adjustment_of(cm, noise, c):
+    """A_causal = cm * N(0, 1) + C (eq. 16): C = C_bar(t - 1), or a vehicle's own C_i(t - 1)
+    (reading R2). Arrays or single values (`adjustment_at` compiled)."""
+    return cm * noise + c
 
 
 def adjustment(cm: float, noise: np.ndarray, c_bar_previous: np.ndarray,
                own: np.ndarray | None = None) -> np.ndarray:
-    """A_causal = cm * N(0, 1) + C_bar(t - 1) (eq. 16), one normal draw per vehicle and step.
+    """A_causal (eq. 16, `adjustment_of`), one normal draw per vehicle and step.
 
     `noise` is (..., vehicles) and `c_bar_previous` (...,). With `own` (`causal.adjustment =
     "own"`, reading R2), each vehicle adds its own C_i(t - 1) instead of the mean: Algorithm 1
     computes A_causal "for each vehicle", and the text under Algorithm 1 says "the A_causal is
     calculated for each vehicle"; eq. 16 writes the mean.
     """
-    if own is not None:
-        return cm * noise + own
-    return cm * noise + c_bar_previous[..., None]
+    return adjustment_of(cm, noise, own if own is not None else c_bar_previous[..., None])
 
 
 def sample(x: np.ndarray, step_reward: np.ndarray, cum_reward: np.ndarray, k: int,
@@ -169,30 +200,54 @@ def imitation_probability(a_causal: np.ndarray, alpha: float, beta: float,
     return out
 
 
-def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
+def _threshold_py(u, alpha, beta):
     """The A_causal above which a vehicle imitates, given its strategy draw R = u (Algorithm 1).
 
     R < P_imitation(A) (eq. 17) holds exactly when A > alpha + logit(R) / beta, so the decision
     needs no function of A: the threshold is a function of the draw alone, made for a block of
     steps at once, and the decision is one comparison (with beta = 0, P = 1/2 for every A). The
-    log is cegt.random's arithmetic one, the same on every machine (kernels.imitation_threshold is
-    its compiled twin); R = 0 gives -inf: always imitate.
+    log is cegt.random's arithmetic one, the same on every machine; R = 0 gives -inf: always
+    imitate; a tiny beta +-inf: always or never.
     """
     if beta == 0:
-        return np.where(u < 0.5, -np.inf, np.inf)
-    logit = np.where(u > 0.0, log_positive(u / (1.0 - u)), -np.inf)
-    with np.errstate(over="ignore"):  # a tiny beta: +-inf, always or never imitate
-        return logit / beta + alpha
+        return -np.inf if u < 0.5 else np.inf
+    logit = _log(u / (1.0 - u)) if u > 0.0 else -np.inf
+    return logit / beta + alpha
+
+
+threshold_at = jit(_threshold_py, _nrt=False, inline="always")
+_threshold = elementwise(_threshold_py, ["float64(float64, float64, float64)"])
+
+
+def imitation_threshold(u: np.ndarray, alpha: float, beta: float,
+                        out: np.ndarray | None = None) -> np.ndarray:
+    """`_threshold_py` of every draw u (into `out` if given: it may be u itself)."""
+    return _threshold(u, float(alpha), float(beta), out=out)
+
+
+def _effectiveness_py(mean_reward, cm, c_bar, mean_before):
+    """E_causal(t) = mean_i r_s,i(t) (cm + C_bar(t)) / mean_{tau<t} R_total(tau) (eq. 3) of one
+    run; a diagnostic only, 0 where the denominator is 0 or undefined (first step)."""
+    numerator = mean_reward * (cm + c_bar)
+    return numerator / mean_before if mean_before != 0 else 0.0
+
+
+def _mean_total_py(total_sum, step):
+    """R_total_bar = the mean over the steps before this one of R_total (eq. 4), 0 before any."""
+    return total_sum / max(step, 1) if step > 0 else 0.0
+
+
+effectiveness_at = jit(_effectiveness_py, _nrt=False, inline="always")
+mean_total_at = jit(_mean_total_py, _nrt=False, inline="always")
+adjustment_at = jit(adjustment_of, _nrt=False, inline="always")
+influence_at = jit(_influence_py, _nrt=False, inline="always")
+welford_at = jit(welford, _nrt=False, inline="always")
+_effectiveness = elementwise(_effectiveness_py, ["float64(float64, float64, float64, float64)"])
+mean_total_before = elementwise(_mean_total_py, ["float64(float64, int64)"])
 
 
 def effectiveness(step_reward: np.ndarray, cm: float, c_bar: np.ndarray,
-                  mean_total_before: np.ndarray) -> np.ndarray:
-    """E_causal(t) = mean_i r_s,i(t) (cm + C_bar(t)) / mean_{tau<t} R_total(tau) (eq. 3-4).
-
-    A diagnostic only; 0 where the denominator is 0 or undefined (first step).
-    """
-    numerator = step_reward.mean(axis=1) * (cm + c_bar)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(mean_total_before != 0, numerator / np.where(mean_total_before != 0,
-                                                                     mean_total_before, 1.0), 0.0)
-    return out
+                  mean_before: np.ndarray) -> np.ndarray:
+    """E_causal of every run (`_effectiveness_py`) from its step rewards (runs, vehicles) and
+    R_total_bar (`mean_total_before`)."""
+    return _effectiveness(step_reward.mean(axis=1), cm, c_bar, mean_before)

@@ -1,7 +1,10 @@
 """Kinematics (eq. 1-2), collision detection (eq. 32) and collision handling (Algorithm 2).
 
 All functions take and return arrays shaped (runs, vehicles); collision pairs are flat arrays of
-(run, follower, leader) found by sorting positions once, never by testing every pair.
+(run, follower, leader) found by sorting positions once, never by testing every pair. Eq. 1 and 2
+are each one function of single values, whose compiled one-value form (`position_at`,
+`speed_at`) the compiled step inlines and whose array form the numpy step calls
+(rewards.py says how).
 """
 
 from __future__ import annotations
@@ -10,22 +13,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .jit import elementwise, jit
 from .road import spacing, wrap
 
 
-def integrate_position(x: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
-    """x(t+1) = x(t) + v(t) dt (eq. 1): positions move with the speeds of the previous step."""
+def integrate_position(x, v, dt):
+    """x(t+1) = x(t) + v(t) dt (eq. 1): positions move with the speeds of the previous step.
+    Arrays or single values (branch-free: the one form of both)."""
     return x + v * dt
+
+
+def _clip_py(value, low, high):
+    """One value into [low, high]: the larger of it and low, then the smaller of that and high."""
+    value = value if value > low else low
+    return value if value < high else high
+
+
+def _speed_py(v, target, dt, a_min, a_max, v_min, v_max):
+    """v(t+1) = v(t) + a dt (eq. 2) with a = clip((target - v) / dt, a_min, a_max), v(t+1) in
+    [v_min, v_max]."""
+    a = clip_at((target - v) / dt, a_min, a_max)
+    return clip_at(v + a * dt, v_min, v_max)
+
+
+clip_at = jit(_clip_py, _nrt=False, inline="always")
+position_at = jit(integrate_position, _nrt=False, inline="always")
+speed_at = jit(_speed_py, _nrt=False, inline="always")
+_speed = elementwise(_speed_py, ["float64(" + ", ".join(["float64"] * 7) + ")"])
 
 
 def integrate_speed(v: np.ndarray, target: np.ndarray, dt: float, a_min: float, a_max: float,
                     v_min: float, v_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """v(t+1) = v(t) + a dt (eq. 2) with a = clip((target - v)/dt, a_min, a_max), v in [v_min, v_max].
-
-    Returns (v(t+1), the acceleration actually applied).
-    """
-    a = np.clip((target - v) / dt, a_min, a_max)
-    v_next = np.clip(v + a * dt, v_min, v_max)
+    """Eq. 2 (`_speed_py`) of every vehicle: (v(t+1), the acceleration actually applied)."""
+    v_next = _speed(v, target, dt, a_min, a_max, v_min, v_max)
     return v_next, (v_next - v) / dt
 
 

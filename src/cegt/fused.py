@@ -48,11 +48,15 @@ from typing import NamedTuple
 import numpy as np
 
 from . import causal, kernels, lanechange
+from .causal import adjustment_at, effectiveness_at, influence_at, mean_total_at, welford_at
 from .config import Config, readings_set
+from .dynamics import position_at, speed_at
 from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of, numba
+from .lanechange import path_at
+from .metrics import ttc_at, ttc_signed_at
 from .policies.base import DecisionKind, Observation, complete, trial_offsets
-from .policies.cegt import CEGT
+from .policies.cegt import CEGT, imitation_target_at
 from .policies.egt import EGT
 from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
@@ -63,6 +67,7 @@ from .policies.stackelberg import Stackelberg
 from .random import Draws, Purpose
 from .random import _normal_rows_compiled as _normal_rows
 from .random import _uniform_rows_compiled as _uniform_rows
+from .rewards import cooperation_at, efficiency_at, predicted_gap_at, safety_at, step_reward_at
 from .state import run_style
 from .storage import POOL
 
@@ -377,26 +382,6 @@ def _wrap_py(x, period):
 _wrap = _jit(_wrap_py, inline="always")
 
 
-def _clip_py(value, low, high):
-    """np.clip of one value (max, then min, as numpy's clip)."""
-    value = value if value > low else low
-    return value if value < high else high
-
-
-_clip = _jit(_clip_py, inline="always")
-
-
-def _horner_py(coef, t):
-    """np.polynomial.polynomial.polyval of one value (Horner, as numpy)."""
-    c0 = coef[coef.size - 1] + t * 0.0
-    for k in range(coef.size - 2, -1, -1):
-        c0 = coef[k] + c0 * t
-    return c0
-
-
-_horner = _jit(_horner_py, _nrt=False)
-
-
 def _segment_py(e_lane, order, count, lane):
     """[start, stop) of `lane`'s entries among the entries sorted by (lane, x)."""
     lo, hi = 0, count
@@ -439,7 +424,7 @@ def _move_py(P, w, k, path, f):
     for b in range(b_runs):
         has_leader = False
         for i in range(n):
-            x_new[b, i] = x[b, i] + v[b, i] * P.dt
+            x_new[b, i] = position_at(x[b, i], v[b, i], P.dt)
             has_leader = has_leader or leader[b, i] >= 0
         if has_leader:
             if P.periodic:
@@ -470,14 +455,10 @@ def _move_py(P, w, k, path, f):
             k.ln[b, i] = ln
             elapsed[b, i] = np.nan if (done or not changing) else el
             k.s[b, i] = _wrap(x_new[b, i], period) if P.periodic else x_new[b, i]
-            active = not np.isnan(elapsed[b, i])
-            offset = elapsed[b, i] if active else 0.0
-            tau = offset if offset > 0.0 else 0.0
-            tau = tau if tau < P.duration else P.duration
             move = (target[b, i] - ln) * P.lane_width
-            f[F_Y, b, i] = ln * P.lane_width + (_horner(pos_c, tau) * move if active else 0.0)
-            f[F_VY, b, i] = _horner(vel_c, tau) * move if active else 0.0
-            f[F_AY, b, i] = _horner(acc_c, tau) * move if active else 0.0
+            f[F_Y, b, i] = ln * P.lane_width + path_at(pos_c, elapsed[b, i], P.duration, move)
+            f[F_VY, b, i] = path_at(vel_c, elapsed[b, i], P.duration, move)
+            f[F_AY, b, i] = path_at(acc_c, elapsed[b, i], P.duration, move)
 
 
 _move = _jit(_move_py, _nrt=False)
@@ -520,14 +501,13 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
         s_coop = _run_stream(heads[0], runs[b], clock[b] + 1)
         s_strategy = _run_stream(heads[1], runs[b], clock[b] + 1)
         any_imitating, any_idm = False, False
-        c_low, c_span = w.c_low[b], w.c_high[b] - w.c_low[b]
         for i in range(n):
             u = _uniform_of(s_coop, i, 0)
-            k.coop[b, i] = P.coop_scale * (P.neg_lam * (c_low + c_span * u))
+            k.coop[b, i] = cooperation_at(P.coop_scale, P.neg_lam, w.c_low[b], w.c_high[b], u)
             code = codes[b, i]
             imitates = False
             if code == _CEGT:
-                a_c = P.cm * causal_noise[b, i] + w.c_bar[b]
+                a_c = adjustment_at(P.cm, causal_noise[b, i], w.c_bar[b])
                 k.a_c[b, i] = a_c
                 imitates = a_c > threshold[b, i]
             elif code == _EGT:
@@ -571,7 +551,8 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
                 k.own_lc[b, i], k.lc_request[b, i] = True, request
                 continue
             if k.imitates[b, i]:
-                k.target_speed[b, i] = v[k.best_j[b, i]] + P.sigma * imitation_noise[b, i]
+                k.target_speed[b, i] = imitation_target_at(v[k.best_j[b, i]], P.sigma,
+                                                           imitation_noise[b, i])
                 k.kind[b, i] = IMITATION
             elif g.predicts:
                 _predict_leader(w, k, g, b, i, idm_c)
@@ -622,9 +603,8 @@ def _speeds_and_collisions_py(P, w, k, f, fi, keys):
     found = numba.typed.List.empty_list(numba.types.int64)
     for b in range(b_runs):
         for i in range(n):
-            vi = w.v[b, i]
-            acc = _clip((k.target_speed[b, i] - vi) / P.dt, P.a_min, P.a_max)
-            v_new[b, i] = _clip(vi + acc * P.dt, P.v_min, P.v_max)
+            v_new[b, i] = speed_at(w.v[b, i], k.target_speed[b, i], P.dt, P.a_min, P.a_max,
+                                   P.v_min, P.v_max)
             slowed[i] = v_new[b, i]
             k.in_pairs[b, i] = 0
             fi[I_EVENTS, b, i] = 0
@@ -684,57 +664,31 @@ def _reward_and_causal_py(P, w, k, f, row, clock):
         for i in range(n):
             vn = v_new[b, i]
             vl = v_new[b, ldr[b, i]] if ldr[b, i] >= 0 else 0.0
-            ahead = gap[b, i] + (vl - vn) * P.horizon
-            safety = (P.safety_base / (ahead if ahead > 1.0 else 1.0) if np.isfinite(ahead)
-                      else 0.0)
-            efficiency = P.efficiency_base * (vn / v_avg if v_avg > 0 else 1.0)
+            safety = safety_at(predicted_gap_at(gap[b, i], vl, vn, P.horizon), P.safety_base)
+            efficiency = efficiency_at(vn, v_avg, P.efficiency_base)
             collision = P.penalty * k.in_pairs[b, i]
-            r = 0.0 + safety
-            r = r + efficiency
-            r = r + k.coop[b, i]
-            r = r + k.a_c[b, i]
-            r = r + collision
+            r = step_reward_at(safety, efficiency, k.coop[b, i], k.a_c[b, i], collision)
             k.rw[b, i] = r
             f[F_SAFETY, b, i], f[F_EFFICIENCY, b, i] = safety, efficiency
             f[F_COOPERATION, b, i], f[F_COLLISION, b, i] = k.coop[b, i], collision
             # TTC (eq. 30) of the recorded step, at the speeds applied.
-            g = gap[b, i] if np.isfinite(gap[b, i]) else np.nan
-            closing = vn - vl
-            value = g / closing if closing > 0 else np.inf
-            if np.isfinite(g) and g <= 0:
-                value = 0.0
-            f[F_TTC, b, i] = np.inf if np.isnan(g) else value
             g = gap[b, i]
-            value = g / closing if closing != 0 else np.inf
-            value = np.inf if np.isinf(value) else value  # overflow: as a zero closing speed
-            if np.isfinite(g) and g <= 0:
-                value = 0.0
-            f[F_TTC_SIGNED, b, i] = value if (np.isfinite(g) or g <= 0) else np.nan
+            f[F_TTC, b, i] = ttc_at(g if np.isfinite(g) else np.nan, vn, vl)
+            f[F_TTC_SIGNED, b, i] = ttc_signed_at(g, vn, vl)
             f[F_GAP, b, i] = g if np.isfinite(g) else np.nan
             # Welford's update of the (position, reward) co-moments (causal.update).
             xn = k.x_new[b, i]
             if step == 0:
                 mom[5, b, i], mom[6, b, i] = xn, r
-            pp, rr = xn - mom[5, b, i], r - mom[6, b, i]
-            dp, dr = pp - mom[0, b, i], rr - mom[1, b, i]
-            mom[0, b, i] = mom[0, b, i] + dp / count_after
-            mom[1, b, i] = mom[1, b, i] + dr / count_after
-            mom[2, b, i] = mom[2, b, i] + dp * (pp - mom[0, b, i])
-            mom[3, b, i] = mom[3, b, i] + dr * (rr - mom[1, b, i])
-            mom[4, b, i] = mom[4, b, i] + dp * (rr - mom[1, b, i])
-            corr = 0.0
-            if count_after >= 3:
-                mp, mr = mom[0, b, i] + mom[5, b, i], mom[1, b, i] + mom[6, b, i]
-                floor_p = 1e-12 * count_after * (mp * mp if mp * mp > 1e-300 else 1e-300)
-                floor_r = 1e-12 * count_after * (mr * mr if mr * mr > 1e-300 else 1e-300)
-                if mom[2, b, i] > floor_p and mom[3, b, i] > floor_r:
-                    corr = _clip(mom[4, b, i] / np.sqrt(mom[2, b, i] * mom[3, b, i]), -1.0, 1.0)
-            k.infl[b, i] = P.w_c * corr
+            mom[0, b, i], mom[1, b, i], mom[2, b, i], mom[3, b, i], mom[4, b, i] = welford_at(
+                count_after, xn, r, mom[5, b, i], mom[6, b, i], mom[0, b, i], mom[1, b, i],
+                mom[2, b, i], mom[3, b, i], mom[4, b, i])
+            k.infl[b, i] = influence_at(count_after, mom[0, b, i], mom[1, b, i], mom[5, b, i],
+                                        mom[6, b, i], mom[2, b, i], mom[3, b, i], mom[4, b, i],
+                                        P.w_c, causal.REL_TOL)
         c_bar_b = _pairwise_sum(k.infl[b], 0, n, k.stack, k.values) / nf
         total = _pairwise_sum(k.rw[b], 0, n, k.stack, k.values)
-        mean_before = w.total_sum[b] / max(step, 1) if step > 0 else 0.0
-        numerator = total / nf * (P.cm + c_bar_b)
-        e_causal = numerator / mean_before if mean_before != 0 else 0.0
+        e_causal = effectiveness_at(total / nf, P.cm, c_bar_b, mean_total_at(w.total_sum[b], step))
         colliding = float(k.n_pairs[b])
         if step == 0:
             w.c_low[b], w.c_high[b] = colliding, colliding

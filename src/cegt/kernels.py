@@ -23,22 +23,7 @@ from .random import (  # noqa: F401  (the compiled draws live with the numpy one
     stream_head,
     uniform_grid,
 )
-
-
-def _trial_score_py(t, d, finite, rest, ex, n, safety_base, efficiency_base, penalty, reach,
-                    length, v_min, v_max):
-    """The score of trial speed t scored at the gap d (eq. 11, 12, 32 and the constant terms ex;
-    -inf for an infeasible trial, eq. 24): the one form the compiled trial choices share
-    (`_best_trial`, policies.predict._best_trial_ahead), the operations of
-    policies.cegt.score_trials in its order."""
-    s = safety_base / max(d, 1.0) if finite else 0.0
-    v_avg = (rest + t) / n
-    e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
-    c = penalty if d + length < reach else 0.0
-    return (s + e + c + ex) if (t >= v_min and t <= v_max) else -np.inf
-
-
-_trial_score = _jit(_trial_score_py, inline="always")
+from .rewards import predicted_gap_at, trial_score_at
 
 
 def _first_best_py(vi, offsets, score):
@@ -55,16 +40,18 @@ _first_best = _jit(_first_best_py, inline="always")
 
 def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
                    penalty, d_safe, length, v_min, v_max, score):
-    """One vehicle's best trial speed (eq. 23-25): the loop form of policies.cegt.mutate.
+    """One vehicle's best trial speed (eq. 23-25): the loop form of policies.cegt.mutate, each
+    trial scored by rewards.trial_score_at.
 
     The trial loop is branch-free (infeasible trials are masked to -inf) so that the compiler
     vectorises it; the first maximum wins, as numpy's argmax. `score` is scratch space.
     """
-    finite = np.isfinite(g)
+    finite = np.isfinite(g)  # and so every predicted gap (rewards._safety_py)
     for k in range(offsets.size):
         t = vi + offsets[k]
-        score[k] = _trial_score(t, g + (vl - t) * horizon, finite, rest, ex, n, safety_base,
-                                efficiency_base, penalty, d_safe, length, v_min, v_max)
+        score[k] = trial_score_at(t, predicted_gap_at(g, vl, t, horizon), finite, rest, ex, n,
+                                  safety_base, efficiency_base, penalty, d_safe, length, v_min,
+                                  v_max)
     return _first_best(vi, offsets, score)
 
 
@@ -227,24 +214,9 @@ def neighbours(x, lane, target, length, period=None):
                                 float(period) if period is not None else 0.0)
 
 
-def _imitation_threshold(u, alpha, beta):
-    """causal.imitation_threshold (beta != 0) in place over a grid of strategy draws."""
-    flat = u.reshape(-1)
-    for k in range(flat.size):
-        r = flat[k]
-        logit = _log(r / (1.0 - r)) if r > 0.0 else -np.inf
-        flat[k] = logit / beta + alpha
-    return u
-
-
-_imitation_threshold_compiled = _jit(_imitation_threshold)
-
-
 def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
     """causal.imitation_threshold of the draws u, overwriting them."""
-    if beta == 0:
-        return causal.imitation_threshold(u, alpha, beta)
-    return _imitation_threshold_compiled(u, float(alpha), float(beta))
+    return causal.imitation_threshold(u, alpha, beta, out=u)
 
 
 def _vicinity_py(s, by_s, reward, radius, period, wanted, out):

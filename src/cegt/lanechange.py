@@ -2,7 +2,9 @@
 
 The path is solved from the six boundary conditions of eq. 27 (start and end position, zero lateral
 speed and acceleration at both ends) over `lane_change.duration`; the steering angle comes from a
-kinematic bicycle model driving the planar path (x(t), y(t)).
+kinematic bicycle model driving the planar path (x(t), y(t)). Eq. 28 of one vehicle is one
+function (`_path_py`, compiled as `path_at` for the compiled step, and over arrays by
+`lateral_offset` for the numpy step).
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
+
+from .jit import jit
 
 
 def quintic_coefficients(y0: float, yf: float, duration: float, dy0: float = 0.0,
@@ -35,19 +39,53 @@ def _unit_path(duration: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return y.coef, y.deriv(1).coef, y.deriv(2).coef
 
 
+def _horner_py(coef, t):
+    """sum_k coef[k] t^k of one value by Horner's rule, as numpy's polyval does it."""
+    c0 = coef[coef.size - 1] + t * 0.0
+    for k in range(coef.size - 2, -1, -1):
+        c0 = coef[k] + c0 * t
+    return c0
+
+
+_horner = jit(_horner_py, _nrt=False, inline="always")
+
+
+def _path_py(coef, elapsed, duration, width):
+    """One vehicle's lateral offset (or, given the derivative's coefficients, its lateral speed or
+    acceleration) `elapsed` s into a change of `width` m (eq. 28): y(tau) * width, tau = elapsed
+    clipped into [0, duration]; 0 when `elapsed` is NaN (not changing lanes)."""
+    if np.isnan(elapsed):
+        return 0.0
+    tau = elapsed if elapsed > 0.0 else 0.0
+    tau = tau if tau < duration else duration
+    return _horner(coef, tau) * width
+
+
+path_at = jit(_path_py, _nrt=False, inline="always")
+
+
+def _paths_py(coef, elapsed, duration, width, out):
+    """path_at of every element of the flat arrays elapsed and width, into out."""
+    for k in range(elapsed.size):
+        out[k] = path_at(coef, elapsed[k], duration, width[k])
+    return out
+
+
+_paths = jit(_paths_py, _nrt=False)
+
+
 def lateral_offset(elapsed: np.ndarray, duration: float, width: np.ndarray | float):
-    """(offset, lateral speed, lateral acceleration) after `elapsed` s of a move of `width` m (eq. 28).
+    """(offset, lateral speed, lateral acceleration) after `elapsed` s of a move of `width` m (eq. 28,
+    `_path_py` element by element); shapes broadcast.
 
     `elapsed` may be NaN (not changing lanes): all three are then 0.
     """
-    pos, vel, acc = _unit_path(float(duration))
-    tau = np.clip(np.nan_to_num(elapsed, nan=0.0), 0.0, duration)
-    active = ~np.isnan(elapsed)
-    out = []
-    for coef in (pos, vel, acc):
-        value = np.polynomial.polynomial.polyval(tau, coef)
-        out.append(np.where(active, value * width, 0.0))
-    return tuple(out)
+    e, w = np.broadcast_arrays(np.asarray(elapsed, dtype=np.float64),
+                               np.asarray(width, dtype=np.float64))
+    shape = e.shape
+    e, w = np.ascontiguousarray(e).reshape(-1), np.ascontiguousarray(w).reshape(-1)
+    return tuple(_paths(coef, e, float(duration), w, np.empty(e.size)).reshape(shape)
+                 for coef in _unit_path(float(duration)))
 
 
 def steering_angle(vx, ax, vy, ay, wheelbase: float):

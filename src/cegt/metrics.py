@@ -1,6 +1,8 @@
 """Measured quantities (docs/model.md D15-D16): time-to-collision (eq. 30), per-run and per-vehicle summaries.
 
 Pure functions of recorded arrays; the simulator calls them, figures and tables read their output.
+TTC is one function of single values (`_ttc_py`, `_ttc_signed_py`): compiled for the compiled
+step (`ttc_at`), a ufunc over arrays for the numpy step (`ttc`).
 """
 
 from __future__ import annotations
@@ -8,30 +10,40 @@ from __future__ import annotations
 import numpy as np
 
 from . import kernels
+from .jit import elementwise, jit
 
 ROW_COUNTS = ("collision_events", "colliding_pairs")  # the integer per-step fields
 
 
-def ttc(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) -> np.ndarray:
-    """TTC = gap / (v_f - v_l) when the follower is faster, inf otherwise (eq. 30); 0 in contact."""
+def _ttc_py(gap, v_follower, v_leader):
+    """TTC = gap / (v_f - v_l) when the follower is faster, inf otherwise (eq. 30); 0 in contact
+    (a finite gap <= 0), inf without a leader (gap NaN)."""
+    if np.isnan(gap):
+        return np.inf
+    if np.isfinite(gap) and gap <= 0:
+        return 0.0
     closing = v_follower - v_leader
-    with np.errstate(invalid="ignore", divide="ignore"):
-        value = np.where(closing > 0, gap / np.where(closing > 0, closing, 1.0), np.inf)
-    value = np.where(np.isfinite(gap) & (gap <= 0), 0.0, value)
-    return np.where(np.isnan(gap), np.inf, value)
+    return gap / closing if closing > 0 else np.inf
 
 
-def ttc_signed(gap: np.ndarray, v_follower: np.ndarray, v_leader: np.ndarray) -> np.ndarray:
-    """gap / (v_f - v_l), negative while the gap opens; inf at equal speeds, NaN without a leader.
+def _ttc_signed_py(gap, v_follower, v_leader):
+    """gap / (v_f - v_l), negative while the gap opens; inf at equal speeds, NaN without a leader
+    (gap inf), 0 in contact.
 
     A closing speed so small that the quotient overflows (subnormal speeds) is a zero closing
     speed: +inf, as at equal speeds, whichever way the gap moves."""
     closing = v_follower - v_leader
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        value = np.where(closing != 0, gap / np.where(closing != 0, closing, 1.0), np.inf)
-    value = np.where(np.isinf(value), np.inf, value)
-    value = np.where(np.isfinite(gap) & (gap <= 0), 0.0, value)
-    return np.where(np.isfinite(gap) | (gap <= 0), value, np.nan)
+    value = gap / closing if closing != 0 else np.inf
+    value = np.inf if np.isinf(value) else value
+    if np.isfinite(gap) and gap <= 0:
+        value = 0.0
+    return value if (np.isfinite(gap) or gap <= 0) else np.nan
+
+
+ttc_at = jit(_ttc_py, _nrt=False, inline="always")
+ttc_signed_at = jit(_ttc_signed_py, _nrt=False, inline="always")
+ttc = elementwise(_ttc_py, ["float64(float64, float64, float64)"])
+ttc_signed = elementwise(_ttc_signed_py, ["float64(float64, float64, float64)"])
 
 
 def counted(collision_count: str, events: np.ndarray, contact: np.ndarray) -> np.ndarray:

@@ -1,12 +1,14 @@
-"""Named reward terms (eq. 10-15), each a pure function of arrays.
+"""Named reward terms (eq. 10-15, 24, 32): each equation one function of scalars, written once.
 
-Shapes broadcast: (runs, vehicles) for the realised step reward, (runs, vehicles, trials) when a
-policy scores trial speeds. The gap d is the bumper-to-bumper gap to the leader predicted at the
+Each term is a Python function of single values (`_safety_py`, ...). Compiled with
+`jit(..., inline="always")` it is the one-value form the compiled callers inline (`safety_at`,
+...: the realised step reward of cegt.fused, the trial choice of cegt.kernels and
+policies.predict, Nash's and Stackelberg's payoffs); made a ufunc (`jit.elementwise`) it is the
+array form of the numpy step (`safety`, ...), whose shapes broadcast: (runs, vehicles) for the
+realised step reward, (runs, vehicles, trials) when a policy scores trial speeds. A branch-free
+formula (`predicted_gap`) is itself both forms. So every path performs the same IEEE operations
+in the same order. The gap d is the bumper-to-bumper gap to the leader predicted at the
 look-ahead (`look_ahead`) from the speeds given.
-
-The compiled drivers score one trial at a time with the one-value forms `safety_at`,
-`efficiency_at` and `contact_at` (compiled, inlined where they are called), each the same IEEE
-operations as its array form here.
 """
 
 from __future__ import annotations
@@ -14,8 +16,9 @@ from __future__ import annotations
 import numpy as np
 
 from .config import Config
-from .dynamics import contact_distance
-from .jit import jit
+from .jit import elementwise, jit
+
+_F2, _F3 = "float64(float64, float64)", "float64(float64, float64, float64)"
 
 
 def look_ahead(config: Config) -> float:
@@ -30,90 +33,90 @@ def look_ahead(config: Config) -> float:
         r.safety_horizon
 
 
-def predicted_gap(gap: np.ndarray, v_leader: np.ndarray, v_self: np.ndarray,
-                  horizon: float) -> np.ndarray:
-    """Gap after `horizon` seconds if both keep the speeds given: d + (v_leader - v_self) * h."""
+def predicted_gap(gap, v_leader, v_self, horizon):
+    """Gap after `horizon` seconds if both keep the speeds given: d + (v_leader - v_self) * h (the d
+    of eq. 11). Arrays or single values (branch-free: the one form of both)."""
     return gap + (v_leader - v_self) * horizon
 
 
-def safety(gap: np.ndarray, base: float) -> np.ndarray:
-    """R_safety = R_safety_base / max(d, 1) (eq. 11); 0 without a leader (gap = inf)."""
-    return np.where(np.isfinite(gap), base / np.maximum(gap, 1.0), 0.0)
+def _safety_py(d, finite, base):
+    """R_safety = R_safety_base / max(d, 1) of a predicted gap d (eq. 11); 0 where d is not
+    finite (no leader: gap = inf). `finite` is whether d is: the trial loop, whose gaps are all
+    finite or all not (as today's gap is), decides it once, which keeps the loop vectorised (a
+    test per trial halves the vector code of kernels._best_trial)."""
+    return base / max(d, 1.0) if finite else 0.0
 
 
-def speed_ratio(v_self: np.ndarray, v_avg: np.ndarray) -> np.ndarray:
-    """v_i / v_avg, the ratio of eq. 12; 1 when v_avg = 0."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(v_avg > 0, v_self / np.where(v_avg > 0, v_avg, 1.0), 1.0)
+def _safety_of_py(d, base):
+    """`_safety_py` of a gap d whose finiteness is tested here."""
+    return safety_known_at(d, np.isfinite(d), base)
 
 
-def efficiency(v_self: np.ndarray, v_avg: np.ndarray, base: float) -> np.ndarray:
-    """R_efficiency = R_efficiency_base * v_i / v_avg (eq. 12); the ratio is 1 when v_avg = 0."""
-    return base * speed_ratio(v_self, v_avg)
-
-
-def cooperation(n_vehicles: int, gamma: float, lam: float, c_low: np.ndarray, c_high: np.ndarray,
-                u: np.ndarray) -> np.ndarray:
-    """R_cooperation = (N - 1) gamma (-lambda rand[C_low, C_high]) (eq. 13-15).
-
-    `u` ~ U[0, 1) maps onto [C_low, C_high], the least and most colliding pairs at any earlier step.
-    """
-    return (n_vehicles - 1) * gamma * (-lam * (c_low + (c_high - c_low) * u))
-
-
-def contact_predicted(gap: np.ndarray, reach: float, length: float) -> np.ndarray:
-    """Whether a predicted gap puts the pair in contact: centre distance gap + length < `reach`,
-    the contact distance (dynamics.contact_distance, eq. 32)."""
-    return gap + length < reach
-
-
-def trial_terms(config: Config, gap: np.ndarray, v_leader: np.ndarray, v_trial: np.ndarray,
-                ratio: np.ndarray) -> dict[str, np.ndarray]:
-    """The speed-dependent terms of the step reward of a vehicle choosing `v_trial`, the leader
-    holding its speed over the look-ahead (the paper): `terms_at` the gap `predicted_gap`."""
-    return terms_at(config, predicted_gap(gap, v_leader, v_trial, look_ahead(config)), ratio)
-
-
-def terms_at(config: Config, d: np.ndarray, ratio: np.ndarray) -> dict[str, np.ndarray]:
-    """The speed-dependent terms of a trial whose predicted gap to the leader is `d` (m).
-
-    R_safety at d, R_efficiency from `ratio` = v_trial / v_avg (speed_ratio), plus the collision
-    penalty if d means contact (the step reward includes P_collision for a colliding pair, so a
-    trial that collides is scored with it; CEGT and EGT drop it with `rewards.penalty_in_trials =
-    false`, see policies.cegt.score_trials). d comes from `predicted_gap` (the paper) or from a
-    prediction of the leader (policies.predict.scored_gap, docs/model.md E1).
-    """
-    r, veh = config.rewards, config.vehicles
-    reach = contact_distance(config.collision.d_safe, veh.length, config.collision.distance)
-    return {
-        "safety": safety(d, r.safety_base),
-        "efficiency": r.efficiency_base * ratio,
-        "collision": np.where(contact_predicted(d, reach, veh.length), r.collision_penalty, 0.0),
-    }
-
-
-# ---------------------------------------------------------------- one value at a time, compiled
-
-
-def _safety_at_py(d, base):
-    """R_safety = base / max(d, 1) of one predicted gap d (eq. 11); 0 where d is not finite (no
-    leader: gap = inf). The one-value form of `safety`."""
-    return base / max(d, 1.0) if np.isfinite(d) else 0.0
-
-
-def _efficiency_at_py(v_self, v_avg, base):
-    """R_efficiency = base * v_i / v_avg of one speed (eq. 12), the ratio 1 when v_avg <= 0. The
-    one-value form of `efficiency`; `efficiency_at(1.0, v_avg, base)` is R_efficiency per m/s of
-    own speed (Stackelberg's lattice, policies.stackelberg._reactions)."""
+def _efficiency_py(v_self, v_avg, base):
+    """R_efficiency = R_efficiency_base * v_i / v_avg (eq. 12), the ratio 1 when v_avg <= 0.
+    `efficiency_at(1.0, v_avg, base)` is R_efficiency per m/s of own speed (Stackelberg's lattice,
+    policies.stackelberg._reactions)."""
     return base * (v_self / v_avg if v_avg > 0 else 1.0)
 
 
-def _contact_at_py(d, reach, length):
-    """Whether one predicted gap d puts the pair in contact (eq. 32): d + length < reach, the
-    contact distance (dynamics.contact_distance). The one-value form of `contact_predicted`."""
+def _contact_py(d, reach, length):
+    """Whether a predicted gap d puts the pair in contact (eq. 32): the centre distance d + length
+    < `reach`, the contact distance (dynamics.contact_distance)."""
     return d + length < reach
 
 
-safety_at = jit(_safety_at_py, _nrt=False, inline="always")
-efficiency_at = jit(_efficiency_at_py, _nrt=False, inline="always")
-contact_at = jit(_contact_at_py, _nrt=False, inline="always")
+def _cooperation_py(scale, neg_lam, c_low, c_high, u):
+    """R_cooperation = (N - 1) gamma (-lambda rand[C_low, C_high]) (eq. 13-15), scale = (N - 1)
+    gamma and neg_lam = -lambda; u ~ U[0, 1) maps onto [C_low, C_high], the least and most
+    colliding pairs at any earlier step."""
+    return scale * (neg_lam * (c_low + (c_high - c_low) * u))
+
+
+def _step_reward_py(safety, efficiency, cooperation, causal, collision):
+    """The realised step reward R = R_safety + R_efficiency + R_cooperation + A_causal (eq. 10),
+    plus P_collision per colliding pair (eq. 26), added in this order."""
+    return 0.0 + safety + efficiency + cooperation + causal + collision
+
+
+def _trial_score_py(t, d, finite, rest, ex, n, safety_base, efficiency_base, penalty, reach,
+                    length, v_min, v_max):
+    """The score r_temp of trial speed t at the predicted gap d (Algorithm 1; `finite`: whether d
+    is, see `_safety_py`): R_safety (eq. 11) + R_efficiency (eq. 12, v_avg = (rest + t) / n, the
+    run's mean with t in place) + the penalty if d means contact (eq. 32, D5) + the terms constant
+    over the trials, `ex` (R_cooperation + A_causal); -inf for an infeasible trial (eq. 24). The
+    one trial score of policies.cegt.score_trials (arrays), kernels._best_trial and
+    policies.predict._best_trial_ahead (one trial at a time)."""
+    s = safety_known_at(d, finite, safety_base)
+    e = efficiency_at(t, (rest + t) / n, efficiency_base)
+    c = penalty if contact_at(d, reach, length) else 0.0
+    return (s + e + c + ex) if (t >= v_min and t <= v_max) else -np.inf
+
+
+# One value, compiled (inlined where called); numba compiles a Python function once per flavour.
+predicted_gap_at = jit(predicted_gap, _nrt=False, inline="always")
+safety_known_at = jit(_safety_py, _nrt=False, inline="always")
+safety_at = jit(_safety_of_py, _nrt=False, inline="always")
+efficiency_at = jit(_efficiency_py, _nrt=False, inline="always")
+contact_at = jit(_contact_py, _nrt=False, inline="always")
+cooperation_at = jit(_cooperation_py, _nrt=False, inline="always")
+step_reward_at = jit(_step_reward_py, _nrt=False, inline="always")
+trial_score_at = jit(_trial_score_py, _nrt=False, inline="always")
+
+# Arrays, element by element (shapes broadcast): the same functions as ufuncs.
+safety = elementwise(_safety_of_py, [_F2])
+efficiency = elementwise(_efficiency_py, [_F3])
+contact_predicted = elementwise(_contact_py, ["boolean(float64, float64, float64)"])
+step_reward = elementwise(_step_reward_py, ["float64(" + ", ".join(["float64"] * 5) + ")"])
+trial_score = elementwise(_trial_score_py, ["float64(float64, float64, boolean" + ", float64" * 10
+                                            + ")"])
+_cooperation = elementwise(_cooperation_py, ["float64(" + ", ".join(["float64"] * 5) + ")"])
+
+
+def speed_ratio(v_self, v_avg):
+    """v_i / v_avg, the ratio of eq. 12 (1 when v_avg <= 0): `efficiency` with a base of 1."""
+    return efficiency(v_self, v_avg, 1.0)
+
+
+def cooperation(n_vehicles: int, gamma: float, lam: float, c_low, c_high, u) -> np.ndarray:
+    """R_cooperation of eq. 13-15 (`_cooperation_py`) of arrays that broadcast."""
+    return _cooperation(float((n_vehicles - 1) * gamma), float(-lam), c_low, c_high, u)

@@ -161,7 +161,8 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
         "causal": decision.a_causal,
         "collision": r.collision_penalty * in_pairs,
     }
-    reward = sum(terms.values())
+    reward = rewards.step_reward(terms["safety"], terms["efficiency"], terms["cooperation"],
+                                 terms["causal"], terms["collision"])
     cz = config.causal
     moments = causal.update(state.moments, *causal.sample(x, reward, state.cum_reward + reward,
                                                           state.step + 1, cz.positions,
@@ -169,8 +170,7 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
     influence = causal.influence(moments, config.causal.w_c)
     c_bar = influence.mean(axis=1)
     total = reward.sum(axis=1)
-    mean_before = np.where(state.step > 0, state.total_reward_sum / np.maximum(state.step, 1),
-                           0.0)
+    mean_before = causal.mean_total_before(state.total_reward_sum, state.step)
     e_causal = causal.effectiveness(reward, config.causal.cm, c_bar, mean_before)
     colliding = pairs.per_run(b).astype(float)
     first = state.step == 0

@@ -16,7 +16,7 @@ from .. import causal, kernels
 from ..config import Config
 from ..dynamics import contact_distance
 from ..random import Draws, Purpose
-from ..rewards import look_ahead, speed_ratio, terms_at
+from ..rewards import look_ahead, trial_score
 from ..road import gather, period_of, wrap
 from . import predict
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
@@ -88,11 +88,20 @@ def _best_on_ring(s: np.ndarray, reward: np.ndarray, radius: float, period: floa
     return out
 
 
+def imitation_target(v_j, sigma, noise):
+    """v_trial = v_j + epsilon, epsilon = sigma N(0, 1) (eq. 21). Arrays or single values
+    (`imitation_target_at` compiled)."""
+    return v_j + sigma * noise
+
+
+imitation_target_at = kernels._jit(imitation_target, _nrt=False, inline="always")
+
+
 def imitate(obs: Observation, config: Config, noise: np.ndarray) -> np.ndarray:
-    """v_trial = v_j + epsilon, j the best-rewarded vehicle in the vicinity (eq. 21)."""
+    """Eq. 21 of every vehicle, j the best-rewarded vehicle in the vicinity."""
     j = best_in_vicinity(obs.x, obs.previous_reward, config.evolution.vicinity,
                          period_of(config.road))
-    return gather(obs.v, j) + config.evolution.sigma * noise
+    return imitation_target(gather(obs.v, j), config.evolution.sigma, noise)
 
 
 def trial_penalty(config: Config) -> float:
@@ -106,21 +115,19 @@ def trial_penalty(config: Config) -> float:
 def score_trials(obs: Observation, config: Config, trials: np.ndarray,
                  a_causal: np.ndarray) -> np.ndarray:
     """Full step reward of each trial speed (B, N, K), r_temp of Algorithm 1 with the collision
-    penalty of `trial_penalty`; -inf outside [v_min, v_max] (eq. 24).
+    penalty of `trial_penalty`; -inf outside [v_min, v_max] (eq. 24): rewards.trial_score.
 
     The gap is the one predicted at the look-ahead: the leader holding its speed (the paper:
     d = g + (v_l - t) h, eq. 11), or as `config.prediction` predicts it (policies.predict)."""
-    n = obs.shape[1]
-    v_avg = (obs.v.sum(axis=1)[:, None, None] - obs.v[..., None] + trials) / n
+    r, veh, dyn = config.rewards, config.vehicles, config.dynamics
     d = predict.scored_gap(obs.gap[..., None], predict.leader_means(obs, config), trials,
                            look_ahead(config), config.prediction.steps)
-    terms = terms_at(config, d, speed_ratio(trials, v_avg))
-    collision = terms["collision"] if config.rewards.penalty_in_trials else \
-        np.zeros_like(terms["collision"])
-    score = (terms["safety"] + terms["efficiency"] + collision
-             + (obs.cooperation + a_causal)[..., None])
-    feasible = (trials >= config.dynamics.v_min) & (trials <= config.dynamics.v_max)
-    return np.where(feasible, score, -np.inf)
+    rest = (obs.v.sum(axis=1)[:, None] - obs.v)[..., None]
+    reach = contact_distance(config.collision.d_safe, veh.length, config.collision.distance)
+    return trial_score(trials, d, np.isfinite(obs.gap)[..., None], rest,
+                       (obs.cooperation + a_causal)[..., None], obs.shape[1],
+                       r.safety_base, r.efficiency_base, trial_penalty(config), reach,
+                       veh.length, dyn.v_min, dyn.v_max)
 
 
 def mutate(obs: Observation, config: Config, a_causal: np.ndarray) -> np.ndarray:

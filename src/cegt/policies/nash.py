@@ -37,7 +37,7 @@ from .. import kernels
 from ..config import Config
 from ..dynamics import contact_distance
 from ..random import Draws
-from ..rewards import contact_at, efficiency_at, look_ahead, safety_at
+from ..rewards import contact_at, efficiency_at, look_ahead, predicted_gap_at, safety_at
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 
 GAIN_TOL = 1e-9  # reward units: a deviation must gain more than this to count as an improvement
@@ -72,10 +72,10 @@ def _payoff_py(gap, v_ahead, s, v_avg, w_s, w_e, c):
     step reward (`rewards.safety_at`, `efficiency_at`, `contact_at`) at the predicted gap d = gap
     + (v_ahead - s) h; the collision penalty, a fact and not a preference, is not weighted. The
     weights are a driving style (Hang et al. 2020); a player's true style is (1, 1), the step
-    reward (rewards.trial_terms) without its cooperation and causal terms, which are constant in
+    reward (rewards.trial_score) without its cooperation and causal terms, which are constant in
     the player's own choice.
     """
-    d = gap + (v_ahead - s) * c.horizon
+    d = predicted_gap_at(gap, v_ahead, s, c.horizon)
     collision = c.penalty if contact_at(d, c.d_safe, c.length) else 0.0
     return (w_s * safety_at(d, c.safety_base) + w_e * efficiency_at(s, v_avg, c.efficiency_base)
             + collision)

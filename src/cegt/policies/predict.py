@@ -33,7 +33,8 @@ import numpy as np
 
 from .. import kernels
 from ..config import PREDICTION_MODELS, Config, Prediction
-from ..rewards import look_ahead
+from ..dynamics import clip_at as _clip
+from ..rewards import look_ahead, predicted_gap, predicted_gap_at, trial_score_at
 from .base import Observation
 from .idm import _acceleration, idm_constants
 
@@ -62,15 +63,6 @@ def prediction_constants(config: Config) -> PredictionConstants:
     return PredictionConstants(PREDICTION_MODELS.index(p.model), int(p.steps),
                                float(look_ahead(config)), float(dyn.v_min), float(dyn.v_max),
                                float(dyn.a_min), float(dyn.a_max))
-
-
-def _clip_py(value, low, high):
-    """np.clip of one value (max, then min)."""
-    value = value if value > low else low
-    return value if value < high else high
-
-
-_clip = kernels._jit(_clip_py, inline="always")
 
 
 def _leader_means_py(v_l, a_l, s, w, p, c, out):
@@ -141,17 +133,17 @@ def scored_gap(gap: np.ndarray, means: np.ndarray, trials: np.ndarray, horizon: 
     `gap` (runs, vehicles, 1), `means` (runs, vehicles, H) from `leader_means`, `trials` (runs,
     vehicles, K). With H = 1 and V_1 = v_l this is rewards.predicted_gap, the same operations.
     """
-    d = gap + (means[..., 0:1] - trials) * (horizon * 1 / steps)
+    d = predicted_gap(gap, means[..., 0:1], trials, horizon * 1 / steps)
     for k in range(2, steps + 1):
-        d = np.minimum(d, gap + (means[..., k - 1:k] - trials) * (horizon * k / steps))
+        d = np.minimum(d, predicted_gap(gap, means[..., k - 1:k], trials, horizon * k / steps))
     return d
 
 
 def _scored_gap_py(g, means, t, horizon, steps):
     """scored_gap of one trial (np.minimum's NaN rule)."""
-    d = g + (means[0] - t) * (horizon * 1 / steps)
+    d = predicted_gap_at(g, means[0], t, horizon * 1 / steps)
     for k in range(2, steps + 1):
-        dk = g + (means[k - 1] - t) * (horizon * k / steps)
+        dk = predicted_gap_at(g, means[k - 1], t, horizon * k / steps)
         d = dk if (dk < d or dk != dk) else d
     return d
 
@@ -164,12 +156,12 @@ def _best_trial_ahead_py(vi, g, means, rest, ex, offsets, n, horizon, steps, saf
     """kernels._best_trial with the gap of `scored_gap`: one vehicle's best trial speed (eq. 23-25)
     under a prediction of its leader (`means`, V_1 .. V_H). The same operations as
     policies.cegt.score_trials in the same order; the first maximum wins."""
-    finite = np.isfinite(g)
+    finite = np.isfinite(g)  # and so every scored gap (rewards._safety_py)
     for k in range(offsets.size):
         t = vi + offsets[k]
-        score[k] = kernels._trial_score(t, _scored_gap(g, means, t, horizon, steps), finite,
-                                        rest, ex, n, safety_base, efficiency_base, penalty,
-                                        reach, length, v_min, v_max)
+        score[k] = trial_score_at(t, _scored_gap(g, means, t, horizon, steps), finite, rest, ex, n,
+                                  safety_base, efficiency_base, penalty, reach, length, v_min,
+                                  v_max)
     return kernels._first_best(vi, offsets, score)
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from .. import kernels
 from ..config import Config
 from ..random import Draws
-from ..rewards import contact_at, efficiency_at, safety_at
+from ..rewards import contact_at, efficiency_at, predicted_gap_at, safety_at
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 from .nash import (
     PayoffConstants,
@@ -153,7 +153,7 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
             reaction[a] = _argmax(u, size)
         return
     for m in range(shifts.size):
-        d = f_gap + ((v_i + shifts[m]) - v_f) * c.horizon
+        d = predicted_gap_at(f_gap, v_i + shifts[m], v_f, c.horizon)
         t_gap[m] = w_s * safety_at(d, c.safety_base) + (
             c.penalty if contact_at(d, c.d_safe, c.length) else 0.0)
         t_eff[m] = w_e * efficiency_at(1.0, t_eff[m], c.efficiency_base)  # per m/s of own speed
