@@ -25,7 +25,9 @@ import math
 import numpy as np
 
 from .config import Config
+from .dynamics import position_at
 from .policies.base import trial_offsets
+from .rewards import efficiency_at, predicted_gap_at, safety_known_at
 
 try:
     import numba
@@ -43,7 +45,7 @@ def _choose_py(x, v, steps, dt, offsets, horizon, safety_base, efficiency_base, 
             for i in range(n):
                 total += v[b, i]
             for i in range(n):
-                x[b, i] += v[b, i] * dt
+                x[b, i] = position_at(x[b, i], v[b, i], dt)
             for i in range(n):
                 vi = v[b, i]
                 rest = total - vi
@@ -52,9 +54,8 @@ def _choose_py(x, v, steps, dt, offsets, horizon, safety_base, efficiency_base, 
                 vl = v[b, i - 1] if led else 0.0
                 for k in range(offsets.size):  # branch-free, so that it vectorises
                     t = vi + offsets[k]
-                    s = safety_base / max(gap + (vl - t) * horizon, 1.0) if led else 0.0
-                    v_avg = (rest + t) / n
-                    e = efficiency_base * (t / v_avg if v_avg > 0 else 1.0)
+                    s = safety_known_at(predicted_gap_at(gap, vl, t, horizon), led, safety_base)
+                    e = efficiency_at(t, (rest + t) / n, efficiency_base)
                     score[k] = s + e if (t >= v_min and t <= v_max) else -np.inf
                 best = 0
                 for k in range(1, offsets.size):

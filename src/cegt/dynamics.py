@@ -196,16 +196,25 @@ def new_events(pairs: Pairs, previous_keys: np.ndarray, n_vehicles: int) -> tupl
     return Pairs(pairs.run[fresh], pairs.follower[fresh], pairs.leader[fresh]), np.sort(keys)
 
 
-def collision_slowdown(v: np.ndarray, pairs: Pairs, factor: float) -> np.ndarray:
-    """Algorithm 2's handling: follower to min(v_f, v_l) * factor, leader to v_l * factor.
+def _slowdown_py(v_f, v_l, factor):
+    """Algorithm 2's handling of a colliding pair: the follower's new speed min(v_f, v_l) *
+    factor; the leader's is `_slowdown_py(v_l, v_l, factor)` = v_l * factor."""
+    return (v_f if v_f < v_l else v_l) * factor
 
-    A vehicle in several pairs takes the lowest of the speeds its pairs give it.
+
+slowdown_at = jit(_slowdown_py, _nrt=False, inline="always")
+_slowdown = elementwise(_slowdown_py, ["float64(float64, float64, float64)"])
+
+
+def collision_slowdown(v: np.ndarray, pairs: Pairs, factor: float) -> np.ndarray:
+    """Algorithm 2's handling (`_slowdown_py`) of every pair in contact. A vehicle in several
+    pairs takes the lowest of the speeds its pairs give it.
     """
     if pairs.run.size == 0:
         return v
     out = v.copy()
     v_f = v[pairs.run, pairs.follower]
     v_l = v[pairs.run, pairs.leader]
-    np.minimum.at(out, (pairs.run, pairs.follower), np.minimum(v_f, v_l) * factor)
-    np.minimum.at(out, (pairs.run, pairs.leader), v_l * factor)
+    np.minimum.at(out, (pairs.run, pairs.follower), _slowdown(v_f, v_l, factor))
+    np.minimum.at(out, (pairs.run, pairs.leader), _slowdown(v_l, v_l, factor))
     return out

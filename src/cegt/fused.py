@@ -50,7 +50,7 @@ import numpy as np
 from . import causal, kernels, lanechange
 from .causal import adjustment_at, effectiveness_at, influence_at, mean_total_at, welford_at
 from .config import Config, readings_set
-from .dynamics import position_at, speed_at
+from .dynamics import position_at, slowdown_at, speed_at
 from .kernels import _accumulate_compiled as _accumulate
 from .kernels import _jit, _run_stream, _uniform_of, numba
 from .lanechange import path_at
@@ -60,6 +60,7 @@ from .policies.cegt import CEGT, imitation_target_at
 from .policies.egt import EGT
 from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
+from .policies.idm import target_at as _idm_target
 from .policies.mixed import Mixed
 from .policies import nash, predict, stackelberg
 from .policies.nash import Nash
@@ -67,7 +68,8 @@ from .policies.stackelberg import Stackelberg
 from .random import Draws, Purpose
 from .random import _normal_rows_compiled as _normal_rows
 from .random import _uniform_rows_compiled as _uniform_rows
-from .rewards import cooperation_at, efficiency_at, predicted_gap_at, safety_at, step_reward_at
+from .rewards import collision_at, cooperation_at, efficiency_at, predicted_gap_at, safety_at
+from .rewards import step_reward_at
 from .state import run_style
 from .storage import POOL
 
@@ -540,7 +542,7 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
             if code == _OUTSIDE or code == _NASH or code == _STACKELBERG:
                 continue
             if code == _IDM:
-                k.target_speed[b, i] = v[i] + k.a_idm[b, i] * P.dt
+                k.target_speed[b, i] = _idm_target(v[i], k.a_idm[b, i], P.dt)
                 k.kind[b, i] = IDM
                 k.p_imit[b, i] = np.nan
                 request = False
@@ -621,9 +623,9 @@ def _speeds_and_collisions_py(P, w, k, f, fi, keys):
                     if abs(f[F_Y, b, lead] - f[F_Y, b, fo]) < P.lateral_threshold:
                         # A colliding pair (eq. 32): both slow down, the follower to the slower.
                         vf, vl = v_new[b, fo], v_new[b, lead]
-                        slow_f = (vf if vf < vl else vl) * P.slowdown
+                        slow_f = slowdown_at(vf, vl, P.slowdown)
                         slowed[fo] = slowed[fo] if slowed[fo] < slow_f else slow_f
-                        slow_l = vl * P.slowdown
+                        slow_l = slowdown_at(vl, vl, P.slowdown)
                         slowed[lead] = slowed[lead] if slowed[lead] < slow_l else slow_l
                         k.in_pairs[b, fo] += 1
                         k.in_pairs[b, lead] += 1
@@ -666,7 +668,7 @@ def _reward_and_causal_py(P, w, k, f, row, clock):
             vl = v_new[b, ldr[b, i]] if ldr[b, i] >= 0 else 0.0
             safety = safety_at(predicted_gap_at(gap[b, i], vl, vn, P.horizon), P.safety_base)
             efficiency = efficiency_at(vn, v_avg, P.efficiency_base)
-            collision = P.penalty * k.in_pairs[b, i]
+            collision = collision_at(P.penalty, k.in_pairs[b, i])
             r = step_reward_at(safety, efficiency, k.coop[b, i], k.a_c[b, i], collision)
             k.rw[b, i] = r
             f[F_SAFETY, b, i], f[F_EFFICIENCY, b, i] = safety, efficiency

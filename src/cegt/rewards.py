@@ -72,6 +72,12 @@ def _cooperation_py(scale, neg_lam, c_low, c_high, u):
     return scale * (neg_lam * (c_low + (c_high - c_low) * u))
 
 
+def collision_term(penalty, pairs):
+    """P_collision for each colliding pair a vehicle is in (eq. 26). Arrays or single values
+    (`collision_at` compiled)."""
+    return penalty * pairs
+
+
 def _step_reward_py(safety, efficiency, cooperation, causal, collision):
     """The realised step reward R = R_safety + R_efficiency + R_cooperation + A_causal (eq. 10),
     plus P_collision per colliding pair (eq. 26), added in this order."""
@@ -98,6 +104,7 @@ safety_known_at = jit(_safety_py, _nrt=False, inline="always")
 safety_at = jit(_safety_of_py, _nrt=False, inline="always")
 efficiency_at = jit(_efficiency_py, _nrt=False, inline="always")
 contact_at = jit(_contact_py, _nrt=False, inline="always")
+collision_at = jit(collision_term, _nrt=False, inline="always")
 cooperation_at = jit(_cooperation_py, _nrt=False, inline="always")
 step_reward_at = jit(_step_reward_py, _nrt=False, inline="always")
 trial_score_at = jit(_trial_score_py, _nrt=False, inline="always")

@@ -159,7 +159,7 @@ def step(config: Config, policy: Policy, state: State, seed: int, runs: np.ndarr
         "efficiency": rewards.efficiency(v, v.mean(axis=1, keepdims=True), r.efficiency_base),
         "cooperation": coop,
         "causal": decision.a_causal,
-        "collision": r.collision_penalty * in_pairs,
+        "collision": rewards.collision_term(r.collision_penalty, in_pairs),
     }
     reward = rewards.step_reward(terms["safety"], terms["efficiency"], terms["cooperation"],
                                  terms["causal"], terms["collision"])

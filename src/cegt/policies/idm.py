@@ -358,13 +358,21 @@ def mobil(obs: Observation, config: Config, a_now: np.ndarray) -> MobilTerms:
                       incentive=incentive, change=flags[1])
 
 
+def _target_py(v, a, dt):
+    """The target speed v + a dt (m/s) that asks eq. 2 for the IDM acceleration a."""
+    return v + a * dt
+
+
+target_at = kernels._jit(_target_py, _nrt=False, inline="always")
+
+
 def _accelerations_py(v, gap, v_leader, dt, c, a, target):
-    """Every vehicle's IDM acceleration a and its target speed v + a dt, all runs."""
+    """Every vehicle's IDM acceleration a and its target speed (`target_at`), all runs."""
     b_runs, n = v.shape
     for b in range(b_runs):
         for i in range(n):
             a[b, i] = _acceleration(v[b, i], gap[b, i], v_leader[b, i], c)
-            target[b, i] = v[b, i] + a[b, i] * dt
+            target[b, i] = target_at(v[b, i], a[b, i], dt)
 
 
 _accelerations = kernels._jit(_accelerations_py, _nrt=False)
