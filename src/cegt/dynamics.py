@@ -1,7 +1,10 @@
 """Kinematics (eq. 1-2), collision detection (eq. 32) and collision handling (Algorithm 2).
 
 All functions take and return arrays shaped (runs, vehicles); collision pairs are flat arrays of
-(run, follower, leader) found by sorting positions once, never by testing every pair.
+(run, follower, leader) found by sorting positions once, never by testing every pair. Eq. 1 and 2
+are each one function of single values, whose compiled one-value form (`position_at`,
+`speed_at`) the compiled step inlines and whose array form the numpy step calls
+(rewards.py says how).
 """
 
 from __future__ import annotations
@@ -10,22 +13,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .jit import elementwise, jit
 from .road import spacing, wrap
 
 
-def integrate_position(x: np.ndarray, v: np.ndarray, dt: float) -> np.ndarray:
-    """x(t+1) = x(t) + v(t) dt (eq. 1): positions move with the speeds of the previous step."""
+def integrate_position(x, v, dt):
+    """x(t+1) = x(t) + v(t) dt (eq. 1): positions move with the speeds of the previous step.
+    Arrays or single values (branch-free: the one form of both)."""
     return x + v * dt
+
+
+def _clip_py(value, low, high):
+    """One value into [low, high]: the larger of it and low, then the smaller of that and high."""
+    value = value if value > low else low
+    return value if value < high else high
+
+
+def _speed_py(v, target, dt, a_min, a_max, v_min, v_max):
+    """v(t+1) = v(t) + a dt (eq. 2) with a = clip((target - v) / dt, a_min, a_max), v(t+1) in
+    [v_min, v_max]."""
+    a = clip_at((target - v) / dt, a_min, a_max)
+    return clip_at(v + a * dt, v_min, v_max)
+
+
+clip_at = jit(_clip_py, _nrt=False, inline="always")
+position_at = jit(integrate_position, _nrt=False, inline="always")
+speed_at = jit(_speed_py, _nrt=False, inline="always")
+_speed = elementwise(_speed_py, ["float64(" + ", ".join(["float64"] * 7) + ")"])
 
 
 def integrate_speed(v: np.ndarray, target: np.ndarray, dt: float, a_min: float, a_max: float,
                     v_min: float, v_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """v(t+1) = v(t) + a dt (eq. 2) with a = clip((target - v)/dt, a_min, a_max), v in [v_min, v_max].
-
-    Returns (v(t+1), the acceleration actually applied).
-    """
-    a = np.clip((target - v) / dt, a_min, a_max)
-    v_next = np.clip(v + a * dt, v_min, v_max)
+    """Eq. 2 (`_speed_py`) of every vehicle: (v(t+1), the acceleration actually applied)."""
+    v_next = _speed(v, target, dt, a_min, a_max, v_min, v_max)
     return v_next, (v_next - v) / dt
 
 
@@ -176,16 +196,25 @@ def new_events(pairs: Pairs, previous_keys: np.ndarray, n_vehicles: int) -> tupl
     return Pairs(pairs.run[fresh], pairs.follower[fresh], pairs.leader[fresh]), np.sort(keys)
 
 
-def collision_slowdown(v: np.ndarray, pairs: Pairs, factor: float) -> np.ndarray:
-    """Algorithm 2's handling: follower to min(v_f, v_l) * factor, leader to v_l * factor.
+def _slowdown_py(v_f, v_l, factor):
+    """Algorithm 2's handling of a colliding pair: the follower's new speed min(v_f, v_l) *
+    factor; the leader's is `_slowdown_py(v_l, v_l, factor)` = v_l * factor."""
+    return (v_f if v_f < v_l else v_l) * factor
 
-    A vehicle in several pairs takes the lowest of the speeds its pairs give it.
+
+slowdown_at = jit(_slowdown_py, _nrt=False, inline="always")
+_slowdown = elementwise(_slowdown_py, ["float64(float64, float64, float64)"])
+
+
+def collision_slowdown(v: np.ndarray, pairs: Pairs, factor: float) -> np.ndarray:
+    """Algorithm 2's handling (`_slowdown_py`) of every pair in contact. A vehicle in several
+    pairs takes the lowest of the speeds its pairs give it.
     """
     if pairs.run.size == 0:
         return v
     out = v.copy()
     v_f = v[pairs.run, pairs.follower]
     v_l = v[pairs.run, pairs.leader]
-    np.minimum.at(out, (pairs.run, pairs.follower), np.minimum(v_f, v_l) * factor)
-    np.minimum.at(out, (pairs.run, pairs.leader), v_l * factor)
+    np.minimum.at(out, (pairs.run, pairs.follower), _slowdown(v_f, v_l, factor))
+    np.minimum.at(out, (pairs.run, pairs.leader), _slowdown(v_l, v_l, factor))
     return out
