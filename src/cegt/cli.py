@@ -91,6 +91,9 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--runs-sumo", type=int, default=10, help="runs per policy and case inside SUMO, "
                     "the first of the same runs (default 10; 0: none; needs the extra cegt[sumo])")
     pp.add_argument("--workers", type=int, default=1, help="local processes (default 1)")
+    pp.add_argument("--draw-workers", type=int, default=None, metavar="N",
+                    help="processes drawing the figures (default: one per core; 1: in "
+                         "this process)")
     pp.add_argument("--scheduler", default=None, metavar="ADDRESS",
                     help="a Dask scheduler address, or 'local' for a LocalCluster of --workers "
                          "processes (extra cegt[distributed])")
@@ -217,6 +220,9 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--beside", action="append", default=None, metavar="DIR",
                     help="another `cegt paper` folder whose reproduction table is shown beside "
                          "this one; repeat for more")
+    rp.add_argument("--draw-workers", type=int, default=None, metavar="N",
+                    help="processes drawing the figures (default: one per core; 1: in "
+                         "this process)")
     rp.add_argument("--quiet", action="store_true", help="no progress bars")
 
     an = sub.add_parser("animate", help="a GIF of one run seen from above")
@@ -511,7 +517,7 @@ def cmd_config(args) -> int:
 def cmd_paper(args) -> int:
     from .experiments.job import Job, run_paper
 
-    for name in ("runs_collisions", "runs_curves", "workers"):
+    for name in ("runs_collisions", "runs_curves", "workers", "draw_workers"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed}: must be >= 0")
@@ -523,7 +529,7 @@ def cmd_paper(args) -> int:
     job = Job(args.runs_collisions, args.runs_curves, args.seed, args.quick, args.preset,
               args.runs_sumo)
     run_paper(out, job, workers=args.workers, progress=not args.quiet, scheduler=args.scheduler,
-              beside=beside)
+              beside=beside, draw_workers=args.draw_workers)
     return 0
 
 
@@ -662,10 +668,12 @@ def _beside(paths: list[str] | None, out: Path) -> list[Path]:
 def cmd_report(args) -> int:
     from .experiments.job import rebuild
 
+    _positive("--draw-workers", args.draw_workers)
     folder = Path(args.folder)
     if not folder.is_dir():
         raise UsageError(f"{args.folder}: no such folder")
-    report = rebuild(folder, progress=not args.quiet, beside=_beside(args.beside, folder))
+    report = rebuild(folder, progress=not args.quiet, beside=_beside(args.beside, folder),
+                     draw_workers=args.draw_workers)
     print(f"cegt report: {report}")
     return 0
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import contextlib
 import multiprocessing
+import os
 import signal
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Sequence
@@ -92,6 +93,53 @@ def map_tasks(fn: Callable[..., Any], tasks: Sequence[tuple], workers: int = 1,
         raise
     pool.shutdown(wait=True)
     return results
+
+
+def cores() -> int:
+    """The processors this process may run on (its affinity where the platform says)."""
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # no affinity on this platform
+        return max(os.cpu_count() or 1, 1)
+
+
+class LocalPool:
+    """Local processes that take tasks as they become ready (`submit`), while this process goes
+    on with its own work: the figures drawn while SUMO's section runs here. As in `map_tasks`,
+    the workers are spawned (they import the package afresh) with SIGINT blocked, and leaving the
+    `with` block on an interrupt or an error ends them at once; they start on the first `submit`,
+    so a pool that is never given a task costs nothing."""
+
+    def __init__(self, workers: int):
+        self.workers = max(int(workers), 1)
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def submit(self, fn: Callable[..., Any], *args) -> cf.Future:
+        if self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(max_workers=self.workers,
+                                                mp_context=multiprocessing.get_context("spawn"))
+        with _sigint_held():  # a worker started here inherits the blocked SIGINT
+            return self._pool.submit(fn, *args)
+
+    @staticmethod
+    def result(future: cf.Future) -> Any:
+        """The task's value (its exception, raised here); a worker that died is one error."""
+        try:
+            return future.result()
+        except BrokenProcessPool:
+            raise ExecutorError("a worker process died (out of memory, or killed); finished "
+                                "work is saved, rerun to resume") from None
+
+    def __enter__(self) -> LocalPool:
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        if self._pool is not None:
+            if kind is None:
+                self._pool.shutdown(wait=True)
+            else:
+                _stop(self._pool)
+            self._pool = None
 
 
 @contextlib.contextmanager

@@ -19,6 +19,7 @@ Layout of the output folder:
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import time
@@ -44,6 +45,7 @@ from ..results import (
     write_text,
 )
 from . import paper_sumo
+from .executor import LocalPool, cores
 from .paper import paper_experiments, run_all
 from .reproduction import (
     RULES,
@@ -98,8 +100,11 @@ class Job:
 
 def run_paper(out: Path, job: Job, workers: int = 1, progress: bool = True,
               log: Callable[[str], None] = print, scheduler: str | None = None,
-              beside: Beside = None) -> Path:
-    """Run (or resume) every experiment, then build the outputs; returns the report's path."""
+              beside: Beside = None, draw_workers: int | None = None) -> Path:
+    """Run (or resume) every experiment, then build the outputs; returns the report's path.
+
+    `draw_workers` processes (default: one per core) draw the figures of each experiment as soon
+    as it is saved, while this process simulates the next ones and SUMO's section."""
     from tqdm import tqdm
 
     if not isinstance(job.runs_sumo, int) or isinstance(job.runs_sumo, bool) or job.runs_sumo < 0:
@@ -110,42 +115,49 @@ def run_paper(out: Path, job: Job, workers: int = 1, progress: bool = True,
     experiments = job.experiments()
     judged = [] if paper_sumo.skipped_note(job.runs_sumo) else job.sumo_experiments()
     total = sum(e.size for e in experiments + judged)
-    with tqdm(total=total, unit=" veh-steps", unit_scale=True, desc="paper", disable=not progress
-              or None, position=0) as bar:
-        def on_start(e):
-            bar.set_postfix_str(e.name)
+    with Drawing(out, job, cores() if draw_workers is None else draw_workers) as drawing:
+        with tqdm(total=total, unit=" veh-steps", unit_scale=True, desc="paper",
+                  disable=not progress or None, position=0) as bar:
+            def on_start(e):
+                bar.set_postfix_str(e.name)
 
-        current: dict = {}  # the bar of the experiment running in this process
+            current: dict = {}  # the bar of the experiment running in this process
 
-        def on_progress(e, n):
-            if current.get("name") != e.name:
-                if current.get("bar") is not None:
-                    current["bar"].close()
-                current.update(name=e.name, bar=tqdm(total=e.size, unit=" veh-steps",
-                                                     unit_scale=True, desc=f"  {e.name}",
-                                                     position=1, leave=False,
-                                                     disable=not progress or None))
-            current["bar"].update(n)
-            bar.update(n)
+            def on_progress(e, n):
+                if current.get("name") != e.name:
+                    if current.get("bar") is not None:
+                        current["bar"].close()
+                    current.update(name=e.name, bar=tqdm(total=e.size, unit=" veh-steps",
+                                                         unit_scale=True, desc=f"  {e.name}",
+                                                         position=1, leave=False,
+                                                         disable=not progress or None))
+                current["bar"].update(n)
+                bar.update(n)
 
-        def on_done(e, skipped):
-            if current.get("name") == e.name:
-                current.pop("bar").close()
-                current.pop("name")
-            else:
-                bar.update(e.size)
-            if progress:
-                bar.write(f"  {e.name}: {'complete, skipped' if skipped else 'done'}")
-        data = run_all(experiments, job.seed, out / "data", workers, on_start, on_done,
-                       scheduler, on_progress)
-        # SUMO judges Case 1 and Case 2 after the engine's experiments, in local processes only.
-        sumo_data = paper_sumo.run_all(judged, job.seed, out / "data", workers, on_done,
-                                       on_progress) if judged else None
-    simulated = time.perf_counter() - start
-    write_text(out / JOB_FILE, json.dumps({**job.as_dict(), "cegt_version": version()},
-                                          indent=2, sort_keys=True) + "\n")
-    report = build_outputs(out, data, job, simulated_s=simulated, progress=progress,
-                           beside=beside, sumo_data=sumo_data)
+            def on_done(e, skipped):
+                if not skipped and e.name in names:  # its figures can be drawn now
+                    drawing.ready(e.name)
+                if current.get("name") == e.name:
+                    current.pop("bar").close()
+                    current.pop("name")
+                else:
+                    bar.update(e.size)
+                if progress:
+                    bar.write(f"  {e.name}: {'complete, skipped' if skipped else 'done'}")
+            names = {e.name for e in experiments}
+            data = run_all(experiments, job.seed, out / "data", workers, on_start, on_done,
+                           scheduler, on_progress)
+            # SUMO judges Case 1 and Case 2 after the engine's experiments (in local processes
+            # only) while the figures are drawn, also those of experiments found complete.
+            if drawing.asked:
+                drawing.ready(*names)
+            sumo_data = paper_sumo.run_all(judged, job.seed, out / "data", workers, on_done,
+                                           on_progress) if judged else None
+        simulated = time.perf_counter() - start
+        write_text(out / JOB_FILE, json.dumps({**job.as_dict(), "cegt_version": version()},
+                                              indent=2, sort_keys=True) + "\n")
+        report = build_outputs(out, data, job, simulated_s=simulated, progress=progress,
+                               beside=beside, sumo_data=sumo_data, drawing=drawing)
     log(f"cegt paper: finished in {time.perf_counter() - start:.1f} s; report: {report}")
     return report
 
@@ -181,9 +193,12 @@ def load_sumo(out: Path, job: Job) -> dict[str, Results] | None:
 
 def build_outputs(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
                   progress: bool = True, beside: Beside = None,
-                  sumo_data: Mapping[str, Results] | None = None, force: bool = False) -> Path:
+                  sumo_data: Mapping[str, Results] | None = None, force: bool = False,
+                  drawing: Drawing | None = None, draw_workers: int | None = None) -> Path:
     """Figures, reproduction table and report from the experiments' results (no simulation).
     `sumo_data`: the SUMO section's results (`paper_sumo`), None where there are none.
+    `drawing`: the figures already being drawn (`run_paper`); else `draw_workers` processes
+    (default: one per core) draw them when more than a couple are to be redrawn.
 
     Each output is rebuilt only when the digest of its inputs (the manifests of the data folders
     it reads, its parameters, the source of the code that makes it) or one of its files differs
@@ -210,8 +225,10 @@ def build_outputs(out: Path, data: Mapping[str, Results], job: Job, simulated_s:
     if stamps.inputs == everything and stamps.all_fresh():
         figures = stamps.figures()
     else:
-        figures = _build(out, data, job, simulated_s, start, progress, beside, sumo_data,
-                         judged, sources, note, stamps)
+        with contextlib.nullcontext(drawing) if drawing is not None else Drawing(
+                out, job, cores() if draw_workers is None else draw_workers) as drawing:
+            figures = _build(out, data, job, simulated_s, start, progress, beside, sumo_data,
+                             judged, sources, note, stamps, drawing)
         stamps.done(everything)
     # Last: the manifest marks the outputs complete and ties them to the data they came from.
     outputs = [JOB_FILE, "reproduction.csv", "reproduction.md", "report.html"]
@@ -225,29 +242,31 @@ def build_outputs(out: Path, data: Mapping[str, Results], job: Job, simulated_s:
 
 def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float, start: float,
            progress: bool, beside: list[Path], sumo_data: Mapping[str, Results] | None,
-           judged: list, sources: dict[str, str], note: str | None, stamps: Stamps) -> list[str]:
+           judged: list, sources: dict[str, str], note: str | None, stamps: Stamps,
+           drawing: Drawing) -> list[str]:
     """Rebuild each output whose inputs or files changed; returns the names of the figures."""
     from tqdm import tqdm
 
-    from ..viz.figures import FIGURES, render_all
+    from ..viz.figures import FIGURES, write_figure
     from ..viz.report import FigureEntry, build_report, comparison_html, summary_html, sumo_html
 
-    # Figures: each from the experiments it draws.
+    # Figures: each from the experiments it draws, drawn by `drawing`, written here in order.
     figures_dir = out / "figures"
-    figure_code = _code(CODE["figures"], CODE["style"]) + _libraries("matplotlib", "numpy",
-                                                                      "pandas")
-    figure_inputs = {name: _digest("figure", name, job.runs_curves, figure_code,
-                                   {k: sources.get(k) for k in spec.data})
-                     for name, spec in FIGURES.items()}
-    figure_files = {name: [f"figures/{name}.{ext}" for ext in ("png", "pdf")] for name in FIGURES}
+    figure_inputs = {name: figure_digest(name, job, sources) for name in FIGURES}
     stale = [name for name in FIGURES
-             if not stamps.fresh(f"figures/{name}", figure_inputs[name], figure_files[name])]
+             if not stamps.fresh(f"figures/{name}", figure_inputs[name], _figure_paths(name))]
+    missing = sorted({k for n in stale for k in FIGURES[n].data if k not in data})
+    if missing:
+        raise KeyError(f"data lacks {', '.join(map(repr, missing))} needed by the figures; "
+                       f"given keys: {', '.join(map(repr, data)) or 'none'}")
+    if len(stale) > IN_PLACE:
+        for name in stale:
+            drawing.submit(name, figure_inputs[name])
     with tqdm(total=len(stale), desc="figures", unit=" fig", disable=not progress or None) as bar:
-        def drawn(name, seconds):
-            stamps.record(f"figures/{name}", figure_inputs[name], figure_files[name])
+        for name in stale:
+            write_figure(drawing.files(name, figure_inputs[name], data), figures_dir, name)
+            stamps.record(f"figures/{name}", figure_inputs[name], _figure_paths(name))
             bar.update(1)
-        if stale:
-            render_all(data, figures_dir, curve_runs=job.runs_curves, progress=drawn, names=stale)
 
     # The reproduction table and the SUMO section.
     table_files = ["reproduction.csv", "reproduction.md"] + (["sumo_collisions.csv"]
@@ -330,6 +349,96 @@ def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
         write_text(out / "report.html", page)
         stamps.record("report", report_inputs, ["report.html"])
     return list(FIGURES)
+
+
+# ---------------------------------------------------------------- drawing the figures
+
+
+IN_PLACE = 2  # at most this many figures to redraw: drawn here (a process takes ~2 s to start)
+
+
+def figure_digest(name: str, job: Job, sources: Mapping[str, str]) -> str:
+    """The inputs of figure `name`: the manifests of the experiments it draws (`sources`: name ->
+    SHA-256 of its manifest), the job's curve runs, the plotting code and its libraries."""
+    from ..viz.figures import FIGURES
+
+    code = _code(CODE["figures"], CODE["style"]) + _libraries("matplotlib", "numpy", "pandas")
+    return _digest("figure", name, job.runs_curves, code,
+                   {k: sources.get(k) for k in FIGURES[name].data})
+
+
+def _figure_paths(name: str) -> list[str]:
+    return [f"figures/{name}.{ext}" for ext in ("png", "pdf")]
+
+
+class Drawing:
+    """The figures of a build, drawn in up to `workers` local processes (`LocalPool`) while this
+    process goes on, or here (`workers` <= 1). A drawing process reads the data folders of the
+    figures it draws (each once) and sends back the files' bytes; this process writes them
+    (`_build`), so every file goes through its atomic writes and `build.json` records it as
+    before. A figure asked for with other inputs than it was submitted with is drawn again.
+
+    `ready(*names)`: experiments just saved; the figures whose experiments are all saved and
+    whose files are not up to date are submitted then, so that they are drawn while the next
+    experiments (and SUMO's section) run."""
+
+    def __init__(self, out: Path, job: Job, workers: int):
+        self.out, self.job = out, job
+        self.pool = LocalPool(workers) if workers > 1 else None
+        self.futures: dict[str, tuple[str, object]] = {}  # figure -> (its inputs, its future)
+        self.saved: set[str] = set()
+        self.asked = False  # whether `ready` was called (the plotting code is imported then)
+        self._stamps: Stamps | None = None
+
+    def __enter__(self) -> Drawing:
+        if self.pool is not None:
+            self.pool.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.__exit__(*exc)
+
+    def submit(self, name: str, inputs: str) -> None:
+        """Draw figure `name` of these inputs in a worker (nothing without workers)."""
+        if self.pool is None or self.futures.get(name, ("",))[0] == inputs:
+            return
+        from ..viz.figures import FIGURES, draw_files
+
+        folders = {k: str(self.out / "data" / k) for k in FIGURES[name].data}
+        self.futures[name] = (inputs, self.pool.submit(draw_files, name, folders,
+                                                       self.job.runs_curves))
+
+    def ready(self, *experiments: str) -> None:
+        from ..viz.figures import FIGURES
+
+        self.asked = True
+        self.saved.update(experiments)
+        if self.pool is None:
+            return
+        if self._stamps is None:
+            self._stamps = Stamps.read(self.out)
+        sources: dict[str, str] = {}
+        for name, spec in FIGURES.items():
+            if name in self.futures or not set(spec.data) <= self.saved:
+                continue
+            for k in spec.data:
+                if k not in sources:
+                    sources[k] = sha256(self.out / "data" / k / MANIFEST)
+            inputs = figure_digest(name, self.job, sources)
+            if not self._stamps.fresh(f"figures/{name}", inputs, _figure_paths(name)):
+                self.submit(name, inputs)
+
+    def files(self, name: str, inputs: str, data: Mapping[str, Results]) -> tuple[bytes, bytes]:
+        """The (PNG, PDF) bytes of figure `name` of these inputs: from its worker if it was
+        submitted with them, else drawn here from `data`."""
+        from ..viz.figures import FIGURES
+        from ..viz.figures import figure_files as draw_here
+
+        submitted = self.futures.pop(name, None)
+        if submitted is not None and submitted[0] == inputs:
+            return LocalPool.result(submitted[1])
+        return draw_here(FIGURES[name].render(data, self.job.runs_curves))
 
 
 def besides(beside: Beside) -> list[Path]:
@@ -449,12 +558,13 @@ def _headline(table: pd.DataFrame) -> pd.DataFrame | None:
         return None
 
 
-def rebuild(out: Path, progress: bool = True, beside: Beside = None) -> Path:
+def rebuild(out: Path, progress: bool = True, beside: Beside = None,
+            draw_workers: int | None = None) -> Path:
     """`cegt report DIR`: rebuild every figure, table and the page from DIR/data without
-    simulating (whether or not they are up to date)."""
+    simulating (whether or not they are up to date), the figures in `draw_workers` processes."""
     job, data = load_job(out)
     return build_outputs(out, data, job, simulated_s=0.0, progress=progress, beside=beside,
-                         sumo_data=load_sumo(out, job), force=True)
+                         sumo_data=load_sumo(out, job), force=True, draw_workers=draw_workers)
 
 
 def load_table(folder: Path):

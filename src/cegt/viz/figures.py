@@ -14,6 +14,7 @@ Bands are mean ± one standard deviation across runs. TTC curves average the sig
 
 from __future__ import annotations
 
+import io
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Polygon
 
-from ..results import Results, atomic_write, inside
+from ..results import Results, atomic_write, inside, load_results, sha256
 from . import style
 
 DATA_KEYS = ("lane_change", "case1", "case2_p100", "case2_p200", "case2_p300")
@@ -647,8 +648,22 @@ FIGURES: dict[str, FigureSpec] = {s.name: s for s in (
 # ---------------------------------------------------------------- saving
 
 
-def save_figure(fig: Figure, folder: str | Path, name: str, dpi: int = style.DPI) -> list[Path]:
-    """Write `folder/name.png` (at `dpi`) and `folder/name.pdf`; returns both paths.
+def figure_files(fig: Figure, dpi: int = style.DPI) -> tuple[bytes, bytes]:
+    """The PNG (at `dpi`) and the PDF of `fig`, as the bytes `save_figure` writes."""
+    png, pdf = io.BytesIO(), io.BytesIO()
+    fig.savefig(png, format="png", dpi=dpi, metadata={"Software": None})
+    # The layout is in figure-relative units, so the PNG's layout fits the PDF too: freezing it
+    # saves a second constrained-layout pass (a third of the time of a figure).
+    engine = fig.get_layout_engine()
+    fig.set_layout_engine("none")
+    fig.savefig(pdf, format="pdf", metadata={"Creator": None, "Producer": None,
+                                             "CreationDate": None})
+    fig.set_layout_engine(engine if engine is not None else "none")
+    return png.getvalue(), pdf.getvalue()
+
+
+def write_figure(files: tuple[bytes, bytes], folder: str | Path, name: str) -> list[Path]:
+    """Write `folder/name.png` and `folder/name.pdf` from `figure_files`; returns both paths.
 
     Each file goes through a temporary name and a rename, so a killed run never leaves a
     truncated figure under its final name.
@@ -656,16 +671,33 @@ def save_figure(fig: Figure, folder: str | Path, name: str, dpi: int = style.DPI
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = [inside(folder, f"{name}.png"), inside(folder, f"{name}.pdf")]
-    atomic_write(paths[0], lambda p: fig.savefig(p, format="png", dpi=dpi,
-                                                 metadata={"Software": None}))
-    # The layout is in figure-relative units, so the PNG's layout fits the PDF too: freezing it
-    # saves a second constrained-layout pass (a third of the time of a figure).
-    engine = fig.get_layout_engine()
-    fig.set_layout_engine("none")
-    atomic_write(paths[1], lambda p: fig.savefig(p, format="pdf", metadata={
-        "Creator": None, "Producer": None, "CreationDate": None}))
-    fig.set_layout_engine(engine if engine is not None else "none")
+    for path, content in zip(paths, files, strict=True):
+        atomic_write(path, lambda p, content=content: p.write_bytes(content))
     return paths
+
+
+def save_figure(fig: Figure, folder: str | Path, name: str, dpi: int = style.DPI) -> list[Path]:
+    """Write `folder/name.png` (at `dpi`) and `folder/name.pdf`; returns both paths."""
+    inside(Path(folder), f"{name}.png")  # a bad name fails before anything is drawn
+    return write_figure(figure_files(fig, dpi), folder, name)
+
+
+# What a drawing process has read: data folder -> (its manifest's SHA-256, its Results). A process
+# draws several figures of the same experiments; each folder is read once, and again only if its
+# manifest (the SHA-256 of each of its files) changed.
+_READ: dict[str, tuple[str, Results]] = {}
+
+
+def draw_files(name: str, folders: dict[str, str], curve_runs: int = 10) -> tuple[bytes, bytes]:
+    """Figure `name` drawn from the results folders of its data keys (`folders`: key -> path),
+    as (PNG, PDF) bytes: the task of a drawing process, whose parent writes the files."""
+    data = {}
+    for key, folder in folders.items():
+        digest = sha256(Path(folder) / "manifest.json")
+        if _READ.get(folder, ("",))[0] != digest:
+            _READ[folder] = (digest, load_results(Path(folder)))
+        data[key] = _READ[folder][1]
+    return figure_files(FIGURES[name].render(data, curve_runs))
 
 
 def render_all(data: dict[str, Results], folder: str | Path, curve_runs: int = 10,
