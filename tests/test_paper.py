@@ -139,6 +139,20 @@ def test_workers_give_identical_data(paper_dir, tmp_path):
     assert (out / "reproduction.csv").read_bytes() == (paper_dir / "reproduction.csv").read_bytes()
 
 
+@pytest.mark.parametrize("draw_workers", ["1", "2"])
+def test_figures_drawn_here_or_in_workers_are_the_same_bytes(copy, renamed, paper_dir,
+                                                             draw_workers):
+    """`cegt report` redraws every figure, in this process or in two drawing processes (which
+    send the bytes back to be written here, through a rename): the same files as the job's."""
+    assert main(["report", str(copy), "--quiet", "--draw-workers", draw_workers]) == 0
+    drawn = {n for n in renamed if n.startswith("figures/")}
+    assert drawn == {f"figures/{n}.{e}" for n in FIGURES for e in ("png", "pdf")}
+    for path in (paper_dir / "figures").glob("*.p*"):
+        assert (copy / "figures" / path.name).read_bytes() == path.read_bytes(), path
+    assert (copy / "reproduction.csv").read_bytes() == (paper_dir / "reproduction.csv").read_bytes()
+    verify(copy)
+
+
 def test_report_page_renders_in_chromium(paper_dir, tmp_path):
     require_browser()
     page = (paper_dir / "report.html").read_text()

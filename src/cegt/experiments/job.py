@@ -115,7 +115,8 @@ def run_paper(out: Path, job: Job, workers: int = 1, progress: bool = True,
     experiments = job.experiments()
     judged = [] if paper_sumo.skipped_note(job.runs_sumo) else job.sumo_experiments()
     total = sum(e.size for e in experiments + judged)
-    with Drawing(out, job, cores() if draw_workers is None else draw_workers) as drawing:
+    with Drawing(out, job, cores() if draw_workers is None else draw_workers,
+                 [e.name for e in experiments]) as drawing:
         with tqdm(total=total, unit=" veh-steps", unit_scale=True, desc="paper",
                   disable=not progress or None, position=0) as bar:
             def on_start(e):
@@ -275,7 +276,9 @@ def _build(out: Path, data: Mapping[str, Results], job: Job, simulated_s: float,
                            _code(CODE["reproduction"], CODE["paper_sumo"])
                            + _libraries("numpy", "pandas", "scipy"))
     if not stamps.fresh("tables", table_inputs, table_files):
-        table = reproduction_table(data, curve_runs=job.runs_curves)
+        table = drawing.table(sources, data)
+        if table is None:
+            table = reproduction_table(data, curve_runs=job.runs_curves)
         write_text(out / "reproduction.csv", to_csv(table))
         if judged:
             sumo_table = paper_sumo.collision_table(judged, sumo_data, data)
@@ -380,12 +383,14 @@ class Drawing:
 
     `ready(*names)`: experiments just saved; the figures whose experiments are all saved and
     whose files are not up to date are submitted then, so that they are drawn while the next
-    experiments (and SUMO's section) run."""
+    experiments (and SUMO's section) run, and once all of `experiments` are saved, the
+    reproduction table of them (its bootstrap and tests, `table`)."""
 
-    def __init__(self, out: Path, job: Job, workers: int):
-        self.out, self.job = out, job
+    def __init__(self, out: Path, job: Job, workers: int, experiments: Sequence[str] = ()):
+        self.out, self.job, self.experiments = out, job, frozenset(experiments)
         self.pool = LocalPool(workers) if workers > 1 else None
         self.futures: dict[str, tuple[str, object]] = {}  # figure -> (its inputs, its future)
+        self.table_future: tuple[dict, object] | None = None  # (the manifests, the future)
         self.saved: set[str] = set()
         self.asked = False  # whether `ready` was called (the plotting code is imported then)
         self._stamps: Stamps | None = None
@@ -428,6 +433,22 @@ class Drawing:
             inputs = figure_digest(name, self.job, sources)
             if not self._stamps.fresh(f"figures/{name}", inputs, _figure_paths(name)):
                 self.submit(name, inputs)
+        if self.table_future is None and self.experiments and self.experiments <= self.saved:
+            manifests = {k: sha256(self.out / "data" / k / MANIFEST) for k in self.experiments}
+            folders = {k: str(self.out / "data" / k) for k in self.experiments}
+            self.table_future = (manifests, self.pool.submit(table_of_folders, folders,
+                                                             self.job.runs_curves))
+
+    def table(self, sources: Mapping[str, str], data: Mapping[str, Results]
+              ) -> pd.DataFrame | None:
+        """The reproduction table of `data` if a worker made it from the same experiments
+        (`sources`: name -> SHA-256 of its manifest), else None (to be made here)."""
+        if self.table_future is None or set(data) != set(self.experiments):
+            return None
+        manifests, future = self.table_future
+        if manifests != {k: sources.get(k) for k in self.experiments}:
+            return None
+        return LocalPool.result(future)
 
     def files(self, name: str, inputs: str, data: Mapping[str, Results]) -> tuple[bytes, bytes]:
         """The (PNG, PDF) bytes of figure `name` of these inputs: from its worker if it was
@@ -439,6 +460,12 @@ class Drawing:
         if submitted is not None and submitted[0] == inputs:
             return LocalPool.result(submitted[1])
         return draw_here(FIGURES[name].render(data, self.job.runs_curves))
+
+
+def table_of_folders(folders: Mapping[str, str], curve_runs: int) -> pd.DataFrame:
+    """The reproduction table of the results folders `folders` (name -> path): a worker's task."""
+    return reproduction_table({k: load_results(Path(f)) for k, f in folders.items()},
+                              curve_runs=curve_runs)
 
 
 def besides(beside: Beside) -> list[Path]:
