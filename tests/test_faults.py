@@ -12,6 +12,7 @@ fit is refused when it is synced (ENOSPC), and every write under a read-only fol
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
 import json
 import os
@@ -431,3 +432,33 @@ def test_a_job_too_large_for_memory_is_one_line(monkeypatch, capsys, tmp_path):
                  str(tmp_path / "never")]) == 2
     _one_line_error(capsys, "out of memory", "291. TiB", "--batch-size")
     assert not (tmp_path / "never").exists()
+
+
+# ---------------------------------------------------------------- a Ctrl-C inside a ctypes callback
+
+
+def test_an_interrupt_dropped_in_a_ctypes_callback_is_delivered_again(monkeypatch):
+    """numba compiles through ctypes callbacks, which drop an exception raised inside them: a
+    Ctrl-C that lands there (seen in CI: llvmlite's object-cache hook during a compilation in
+    `cegt paper`) must still stop the command, as one KeyboardInterrupt outside the callback."""
+    monkeypatch.setattr(sys, "unraisablehook", cegt.cli._keep_interrupts)
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    callback = ctypes.CFUNCTYPE(None)(interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        callback()  # dropped by ctypes, handed to the hook
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:  # the hook's timer delivers it again meanwhile
+            time.sleep(0.001)
+
+
+def test_other_unraisable_exceptions_reach_the_default_hook(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "unraisablehook", cegt.cli._keep_interrupts)
+
+    def broken():
+        raise ValueError("a broken callback")
+
+    ctypes.CFUNCTYPE(None)(broken)()
+    assert "ValueError: a broken callback" in capsys.readouterr().err

@@ -7,9 +7,11 @@ nothing written.
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -722,12 +724,26 @@ COMMANDS = {"simulate": cmd_simulate, "sumo": cmd_sumo, "paper": cmd_paper, "rep
 RESUMABLE = ("paper", "sensitivity", "calibrate", "density", "readings", "stress")
 
 
+def _keep_interrupts(unraisable) -> None:
+    """sys.unraisablehook: a Ctrl-C that arrived inside a ctypes callback (numba compiles through
+    them: llvmlite's object-cache hooks) is dropped there with a printed traceback, and the job
+    would go on as if no one had asked it to stop. Deliver it again instead, a moment later, from
+    a timer thread (`_thread.interrupt_main`), so that it lands outside the callback (and outside
+    this hook, where it would be dropped too); every other unraisable exception goes to the
+    default hook."""
+    if issubclass(unraisable.exc_type, KeyboardInterrupt):
+        threading.Timer(0.01, _thread.interrupt_main).start()
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def main(argv: list[str] | None = None) -> int:
     from .config import ConfigError
     from .experiments.executor import ExecutorError
     from .results import ResultsError
 
     args = _parser().parse_args(argv)
+    sys.unraisablehook = _keep_interrupts
     try:
         return COMMANDS[args.command](args)
     except (UsageError, ConfigError, ResultsError, ExecutorError) as err:
