@@ -65,7 +65,8 @@ from .metrics import ttc_at, ttc_signed_at
 from .policies.base import DecisionKind, Observation, complete, trial_offsets
 from .policies.cegt import CEGT, imitation_target_at
 from .policies.egt import EGT
-from .policies.idm import IDMMobil, _mobil_terms, idm_constants, mobil_constants
+from .policies.idm import IDMMobil, _lower_bound, _mobil_terms, _segment, idm_constants
+from .policies.idm import mobil_constants
 from .policies.idm import _acceleration as _idm_acceleration
 from .policies.idm import target_at as _idm_target
 from .policies.mixed import Mixed
@@ -501,28 +502,6 @@ def _wrap_py(x, period):
 
 _wrap = _jit(_wrap_py, inline="always")
 
-
-def _segment_py(e_lane, order, count, lane):
-    """[start, stop) of `lane`'s entries among the entries sorted by (lane, x)."""
-    lo, hi = 0, count
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if e_lane[order[mid]] < lane:
-            lo = mid + 1
-        else:
-            hi = mid
-    start, hi = lo, count
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if e_lane[order[mid]] <= lane:
-            lo = mid + 1
-        else:
-            hi = mid
-    return start, lo
-
-
-_segment = _jit(_segment_py, _nrt=False)
-
 # The per-run helpers of the step, compiled without numba's runtime (jit.jit says why).
 _insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernels._link
 _vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
@@ -607,7 +586,7 @@ def _replay_correct_py(P, w, k, f, fi):
                 w.target[b, i] = lane
                 w.elapsed[b, i] = np.nan
                 w.lane_changes[b, i] = R.changes[b, i]
-            if fixed:  # a driven vehicle yet to enter waits wanting its lane from entry on
+                # a driven vehicle yet to enter waits wanting its lane from entry on
                 waiting = not now and not R.left[b, i] and R.entry[i] >= 0
                 w.desired[b, i] = R.entry[i] if waiting else lane
             w.v[b, i], w.a[b, i], w.lane[b, i] = v, a, lane
@@ -739,9 +718,7 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
             elif code == _IDM:
                 k.a_c[b, i] = 0.0
                 any_idm = True
-            elif code == _NASH or code == _STACKELBERG or code == _SCRIPTED:
-                k.a_c[b, i] = 0.0
-            elif code == _REPLAY:
+            elif code == _NASH or code == _STACKELBERG or code == _SCRIPTED or code == _REPLAY:
                 k.a_c[b, i] = 0.0
             k.imitates[b, i] = imitates
             any_imitating = any_imitating or imitates
@@ -1001,16 +978,11 @@ def _lane_change_starts_py(P, w, k, heads, runs, clock):
                 start = wants and k.lc_request[b, i]
             elif wants and _uniform_of(s_lane, i, 0) < P.lc_probability:
                 step_dir = 1 if w.desired[b, i] > ln else -1
-                start_at, stop = _segment(e_lane, order, count, ln + step_dir)
-                lo, hi = start_at, stop  # first entry of the lane at or ahead of s[i]
-                si = k.s[b, i]
-                while lo < hi:
-                    mid = (lo + hi) // 2
-                    if e_x[order[mid]] < si:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                ahead_at, behind_at = lo, lo - 1
+                to = ln + step_dir
+                start_at, stop = _segment(e_lane, e_x, order, count, to)
+                si = k.s[b, i]  # the first entry of the lane at or ahead of s[i], the one behind
+                ahead_at = _lower_bound(e_lane, e_x, order, start_at, stop, to, si)
+                behind_at = ahead_at - 1
                 if P.periodic and start_at < stop:
                     ahead_at = start_at if ahead_at == stop else ahead_at
                     behind_at = stop - 1 if behind_at < start_at else behind_at
@@ -1204,13 +1176,14 @@ class Loop:
             c_bar=copy(state.c_bar, dtype=float), c_low=copy(state.c_low, dtype=float),
             c_high=copy(state.c_high, dtype=float),
             total_sum=copy(state.total_reward_sum, dtype=float))
-        self.work = work(b, n, int(config.road.n_lanes), self.offsets.size)
         self.games = games(config, self.codes, seed, runs)
         self.keys = np.zeros(0, dtype=np.int64)
         self.per_run = np.ndim(state.step) > 0
         self.clock = np.array(np.broadcast_to(state.step, (b,)), dtype=np.int64)
         self.step_index = 0 if self.per_run else int(state.step)
-        if replay is not None:  # a recorded scene, its parking lanes beyond the road's
+        if replay is None:
+            self.work = work(b, n, int(config.road.n_lanes), self.offsets.size)
+        else:  # a recorded scene, its parking lanes beyond the road's
             self.work = work(b, n, int(config.road.n_lanes) + n, self.offsets.size,
                              replay._replace(clock=self.clock))
         self.row_heads = tuple(kernels.stream_head(seed, p) for p in (
@@ -1361,7 +1334,6 @@ class Loop:
         on the whole batch (its Observation: copies of the working arrays), phases 4-7 compiled."""
         c, w, k = self.config, self.world, self.work
         b, n = w.x.shape
-        self._cover(1)
         steps, causal_noise, threshold, imitation_noise = self._draws(1)
         slots = recorder.reserve(steps)
         f, fi = recorder.floats[slots[0]], recorder.ints[slots[0]]

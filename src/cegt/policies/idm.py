@@ -227,6 +227,15 @@ def _lower_bound_py(e_lane, e_x, order, lo, hi, lane, x):
 _lower_bound = kernels._jit(_lower_bound_py, _nrt=False)
 
 
+def _segment_py(e_lane, e_x, order, count, lane):
+    """[start, stop) of `lane`'s entries among the first `count` entries sorted by (lane, x)."""
+    start = _lower_bound(e_lane, e_x, order, 0, count, lane, -np.inf)
+    return start, _lower_bound(e_lane, e_x, order, start, count, lane + 1, -np.inf)
+
+
+_segment = kernels._jit(_segment_py, _nrt=False)
+
+
 def _tied_py(p, step, start, stop, to, lane, e_veh, e_x, order):
     """Among the sorted entries tied in x with the one at p (from p on in direction `step`, within
     [start, stop)), the vehicle first (step 1) or last (step -1) in position order: position j for
@@ -256,8 +265,7 @@ def _lane_neighbours_py(i, to, x, lane, period, e_veh, e_lane, e_x, order, count
     The entries come sorted by (lane, x) (`order` of the first `count`, kernels._entries: the
     step's one sort), so this is three binary searches, O(log N), plus a scan of exact ties in x.
     """
-    start = _lower_bound(e_lane, e_x, order, 0, count, to, -np.inf)
-    stop = _lower_bound(e_lane, e_x, order, start, count, to + 1, -np.inf)
+    start, stop = _segment(e_lane, e_x, order, count, to)
     at = _lower_bound(e_lane, e_x, order, start, stop, to, x[i])
     ahead = _tied(at, 1, start, stop, to, lane, e_veh, e_x, order) if at < stop else -1
     behind = _tied(at - 1, -1, start, stop, to, lane, e_veh, e_x, order) if at > start else -1
