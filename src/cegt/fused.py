@@ -335,6 +335,9 @@ class Work(NamedTuple):
     v_new: np.ndarray  # m/s, v(t+1)
     in_pairs: np.ndarray  # colliding pairs a vehicle is in
     rw: np.ndarray  # the step reward
+    v_lead: np.ndarray  # m/s, the leader's v(t+1) (0 for none) ...
+    v_mean: np.ndarray  # ... the run's v_avg (eq. 12) and ...
+    samples: np.ndarray  # ... its causal sample count after the step, beside each vehicle
     infl: np.ndarray  # C_i
     n_pairs: np.ndarray  # (runs,)
     fresh: np.ndarray  # (runs,) new contact events
@@ -486,7 +489,8 @@ def work(b: int, n: int, n_lanes: int, n_trials: int, replay: Replay | None = No
         e_x=f(b, 2 * n), order=i(b, 2 * n), count=i(b), coop=f(b, n), a_c=np.zeros((b, n)),
         imitates=flag(b, n), best_j=i(b, n), target_speed=f(b, n), kind=i(b, n),
         p_imit=f(b, n), own_lc=flag(b, n), lc_request=flag(b, n), a_idm=f(b, n), v_new=f(b, n),
-        in_pairs=i(b, n), rw=f(b, n), infl=f(b, n), n_pairs=i(b), fresh=i(b), cap=f(n),
+        in_pairs=i(b, n), rw=f(b, n), v_lead=f(b, n), v_mean=f(b, n),
+        samples=f(b, n), infl=f(b, n), n_pairs=i(b), fresh=i(b), cap=f(n),
         lap=np.zeros(n), slowed=f(n), starts=i(n_lanes + 1), score=f(n_trials), stack=stack,
         values=values, replay=no_replay() if replay is None else replay)
 
@@ -505,6 +509,7 @@ _wrap = _jit(_wrap_py, inline="always")
 # The per-run helpers of the step, compiled without numba's runtime (jit.jit says why).
 _insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernels._link
 _vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
+_leaf_sum = kernels._leaf_sum
 
 
 # ---------------------------------------------------------------- a recorded scene (Replay)
@@ -908,44 +913,109 @@ def _speeds_and_collisions_py(P, w, k, f, fi, keys):
 _speeds_and_collisions = _jit(_speeds_and_collisions_py)
 
 
-def _reward_and_causal_py(P, w, k, f, row, clock):
-    """5. The realised step reward (eq. 10-15) at the applied speeds, TTC (eq. 30), and the causal
-    module (eq. 3-9: Welford's co-moments, C_i, C_bar, E_causal); the per-run row (ROW_FIELDS).
-    `clock` (runs,): each run's step before this one."""
+def _row_sum_py(a, lo, n, stack, values):
+    """`_pairwise_sum` of a[lo:lo + n] with its one leaf inlined (at most 128 values: no call)."""
+    return _leaf_sum(a, lo, n) if n <= 128 else _pairwise_sum(a, lo, n, stack, values)
+
+
+_row_sum = _jit(_row_sum_py, _nrt=False, inline="always")
+
+
+def _reward_inputs_py(w, k, clock):
+    """What phase 5 needs of a vehicle's run or leader, laid out flat beside the vehicle (so the
+    loops after it are elementwise): the leader's new speed (0 for none), the run's v_avg and
+    the run's sample count after this step (as a float: the same value)."""
     b_runs, n = w.x.shape
     nf = float(n)
-    mom, v_new, gap, ldr = w.moments, k.v_new, k.gap, k.ldr
+    v_new, ldr = k.v_new.reshape(-1), k.ldr.reshape(-1)
+    v_lead, v_mean, samples = k.v_lead.reshape(-1), k.v_mean.reshape(-1), k.samples.reshape(-1)
+    for b in range(b_runs):
+        lo = b * n
+        v_avg = _row_sum(v_new, lo, n, k.stack, k.values) / nf
+        count_after = float(clock[b] + 1)
+        for m in range(lo, lo + n):
+            j = ldr[m]
+            v_lead[m] = v_new[lo + j] if j >= 0 else 0.0
+            v_mean[m] = v_avg
+            samples[m] = count_after
+
+
+_reward_inputs = _jit(_reward_inputs_py, _nrt=False)
+
+
+def _reward_terms_py(P, k, f):
+    """The realised step reward (eq. 10-15) of every vehicle of the batch, and its terms."""
+    v_new, gap, v_lead, v_mean = (k.v_new.reshape(-1), k.gap.reshape(-1), k.v_lead.reshape(-1),
+                                  k.v_mean.reshape(-1))
+    in_pairs, coop, a_c, rw = (k.in_pairs.reshape(-1), k.coop.reshape(-1), k.a_c.reshape(-1),
+                               k.rw.reshape(-1))
+    out_s, out_e = f[F_SAFETY].reshape(-1), f[F_EFFICIENCY].reshape(-1)
+    out_c = f[F_COLLISION].reshape(-1)
+    for m in range(v_new.size):
+        vn = v_new[m]
+        safety = safety_at(predicted_gap_at(gap[m], v_lead[m], vn, P.horizon), P.safety_base)
+        efficiency = efficiency_at(vn, v_mean[m], P.efficiency_base)
+        collision = collision_at(P.penalty, in_pairs[m])
+        rw[m] = step_reward_at(safety, efficiency, coop[m], a_c[m], collision)
+        out_s[m], out_e[m], out_c[m] = safety, efficiency, collision
+    _copy(coop, f[F_COOPERATION].reshape(-1))
+
+
+_reward_terms = _jit(_reward_terms_py, _nrt=False)
+
+
+def _ttc_fields_py(k, f):
+    """TTC (eq. 30) of the recorded step at the speeds applied, signed and not, and the gap
+    (NaN for none), of every vehicle of the batch."""
+    v_new, gap, v_lead = k.v_new.reshape(-1), k.gap.reshape(-1), k.v_lead.reshape(-1)
+    out_t, out_ts = f[F_TTC].reshape(-1), f[F_TTC_SIGNED].reshape(-1)
+    out_g = f[F_GAP].reshape(-1)
+    for m in range(v_new.size):
+        g, vn, vl = gap[m], v_new[m], v_lead[m]
+        g_known = g if np.isfinite(g) else np.nan
+        out_t[m] = ttc_at(g_known, vn, vl)
+        out_ts[m] = ttc_signed_at(g, vn, vl)
+        out_g[m] = g_known
+
+
+_ttc_fields = _jit(_ttc_fields_py, _nrt=False)
+
+
+def _causal_update_py(P, w, k):
+    """Welford's update of every vehicle's (position, reward) co-moments (causal.update; the
+    first sample of a run is its shift) and its C_i (eq. 5-9)."""
+    mom = w.moments
+    mean_p, mean_r, m2_p, m2_r, c_pr = (mom[0].reshape(-1), mom[1].reshape(-1),
+                                        mom[2].reshape(-1), mom[3].reshape(-1),
+                                        mom[4].reshape(-1))
+    shift_p, shift_r = mom[5].reshape(-1), mom[6].reshape(-1)
+    x_new, rw, samples, infl = (k.x_new.reshape(-1), k.rw.reshape(-1), k.samples.reshape(-1),
+                                k.infl.reshape(-1))
+    for m in range(x_new.size):
+        count, xn, r = samples[m], x_new[m], rw[m]
+        first = count == 1.0
+        sp = xn if first else shift_p[m]
+        sr = r if first else shift_r[m]
+        mp, mr, pp, rr, pr = welford_at(count, xn, r, sp, sr, mean_p[m], mean_r[m], m2_p[m],
+                                        m2_r[m], c_pr[m])
+        mean_p[m], mean_r[m], m2_p[m], m2_r[m], c_pr[m] = mp, mr, pp, rr, pr
+        shift_p[m], shift_r[m] = sp, sr
+        infl[m] = influence_at(count, mp, mr, sp, sr, pp, rr, pr, P.w_c, causal.REL_TOL)
+
+
+_causal_update = _jit(_causal_update_py, _nrt=False)
+
+
+def _run_rows_py(P, w, k, row, clock):
+    """Each run's C_bar, R_total, E_causal (eq. 3-5), its C_low and C_high (eq. 14-15), and
+    its row (ROW_FIELDS)."""
+    b_runs, n = w.x.shape
+    nf = float(n)
+    infl, rw = k.infl.reshape(-1), k.rw.reshape(-1)
     for b in range(b_runs):
         step = clock[b]
-        count_after = step + 1
-        v_avg = _pairwise_sum(v_new[b], 0, n, k.stack, k.values) / nf
-        for i in range(n):
-            vn = v_new[b, i]
-            vl = v_new[b, ldr[b, i]] if ldr[b, i] >= 0 else 0.0
-            safety = safety_at(predicted_gap_at(gap[b, i], vl, vn, P.horizon), P.safety_base)
-            efficiency = efficiency_at(vn, v_avg, P.efficiency_base)
-            collision = collision_at(P.penalty, k.in_pairs[b, i])
-            r = step_reward_at(safety, efficiency, k.coop[b, i], k.a_c[b, i], collision)
-            k.rw[b, i] = r
-            f[F_SAFETY, b, i], f[F_EFFICIENCY, b, i] = safety, efficiency
-            f[F_COOPERATION, b, i], f[F_COLLISION, b, i] = k.coop[b, i], collision
-            # TTC (eq. 30) of the recorded step, at the speeds applied.
-            g = gap[b, i]
-            f[F_TTC, b, i] = ttc_at(g if np.isfinite(g) else np.nan, vn, vl)
-            f[F_TTC_SIGNED, b, i] = ttc_signed_at(g, vn, vl)
-            f[F_GAP, b, i] = g if np.isfinite(g) else np.nan
-            # Welford's update of the (position, reward) co-moments (causal.update).
-            xn = k.x_new[b, i]
-            if step == 0:
-                mom[5, b, i], mom[6, b, i] = xn, r
-            mom[0, b, i], mom[1, b, i], mom[2, b, i], mom[3, b, i], mom[4, b, i] = welford_at(
-                count_after, xn, r, mom[5, b, i], mom[6, b, i], mom[0, b, i], mom[1, b, i],
-                mom[2, b, i], mom[3, b, i], mom[4, b, i])
-            k.infl[b, i] = influence_at(count_after, mom[0, b, i], mom[1, b, i], mom[5, b, i],
-                                        mom[6, b, i], mom[2, b, i], mom[3, b, i], mom[4, b, i],
-                                        P.w_c, causal.REL_TOL)
-        c_bar_b = _pairwise_sum(k.infl[b], 0, n, k.stack, k.values) / nf
-        total = _pairwise_sum(k.rw[b], 0, n, k.stack, k.values)
+        c_bar_b = _row_sum(infl, b * n, n, k.stack, k.values) / nf
+        total = _row_sum(rw, b * n, n, k.stack, k.values)
         e_causal = effectiveness_at(total / nf, P.cm, c_bar_b, mean_total_at(w.total_sum[b], step))
         colliding = float(k.n_pairs[b])
         if step == 0:
@@ -957,6 +1027,21 @@ def _reward_and_causal_py(P, w, k, f, row, clock):
         w.c_bar[b] = c_bar_b
         row[R_C_BAR, b], row[R_E_CAUSAL, b] = c_bar_b, e_causal
         row[R_PAIRS, b], row[R_EVENTS, b] = k.n_pairs[b], k.fresh[b]
+
+
+_run_rows = _jit(_run_rows_py, _nrt=False)
+
+
+def _reward_and_causal_py(P, w, k, f, row, clock):
+    """5. The realised step reward (eq. 10-15) at the applied speeds, TTC (eq. 30), and the causal
+    module (eq. 3-9: Welford's co-moments, C_i, C_bar, E_causal); the per-run row (ROW_FIELDS).
+    `clock` (runs,): each run's step before this one. Flat loops over the whole batch between
+    the per-run sums, so that the divisions and square roots are vectorised."""
+    _reward_inputs(w, k, clock)
+    _reward_terms(P, k, f)
+    _ttc_fields(k, f)
+    _causal_update(P, w, k)
+    _run_rows(P, w, k, row, clock)
 
 
 _reward_and_causal = _jit(_reward_and_causal_py, _nrt=False)
