@@ -610,56 +610,108 @@ _replay_correct = _jit(_replay_correct_py, _nrt=False)
 # keys in a typed list needs it, and indexes rows instead.
 
 
+def _positions_py(x, v, dt, out):
+    """out = x(t+1) of eq. 1 for the flat arrays x and v (one loop the compiler vectorises)."""
+    for m in range(x.size):
+        out[m] = position_at(x[m], v[m], dt)
+
+
+_positions = _jit(_positions_py, _nrt=False)
+
+
+def _pass_through_net_py(P, w, k, b):
+    """dynamics.prevent_pass_through of run b on k.x_new: each vehicle capped min_spacing behind
+    its leader's x(t+1) (laps on a ring kept), repeated until no cap bites (at most N rounds).
+
+    Its first round is a check that changes nothing where no vehicle comes within min_spacing
+    of its leader, the usual case: on an open road that check is one loop without the caps."""
+    n, period = w.x.shape[1], P.period
+    x, leader, x_new, cap, lap = w.x[b], w.leader[b], k.x_new[b], k.cap, k.lap
+    if not P.periodic:
+        over = False
+        for i in range(n):
+            j = leader[i]
+            over = over or (j >= 0 and x_new[i] > x_new[j] - P.min_spacing)
+        if not over:
+            return
+    has_leader = False
+    for i in range(n):
+        has_leader = has_leader or leader[i] >= 0
+    if not has_leader:
+        return
+    if P.periodic:
+        for i in range(n):
+            j = leader[i]
+            if j >= 0:
+                d = _wrap(x[j], period) - _wrap(x[i], period)
+                lap[i] = x[j] - x[i] - (d + period if d < 0 else d)
+            else:
+                lap[i] = 0.0
+    for _ in range(n):
+        for i in range(n):
+            cap[i] = x_new[max(leader[i], 0)] - P.min_spacing
+            if P.periodic:
+                cap[i] = cap[i] - lap[i]
+        over = False
+        for i in range(n):
+            if leader[i] >= 0 and x_new[i] > cap[i]:
+                x_new[i] = cap[i]
+                over = True
+        if not over:
+            break
+
+
+_pass_through_net = _jit(_pass_through_net_py, _nrt=False)
+
+
+def _lane_changes_py(P, w, k, path, f):
+    """Lane changes advanced (simulate.advance_lane_changes) into k.ln and w.elapsed, the road
+    positions k.s, and the lateral motion (eq. 28, simulate.lateral) into f[F_Y], f[F_VY],
+    f[F_AY]: one flat loop over the batch each. Where no vehicle of the batch is mid-change
+    (every elapsed NaN), path_at gives 0 for all: it is called with that NaN, a constant."""
+    pos_c, vel_c, acc_c = path
+    target, lane, elapsed = w.target.reshape(-1), w.lane.reshape(-1), w.elapsed.reshape(-1)
+    x_new, ln_out, s_out = k.x_new.reshape(-1), k.ln.reshape(-1), k.s.reshape(-1)
+    y, vy, ay = f[F_Y].reshape(-1), f[F_VY].reshape(-1), f[F_AY].reshape(-1)
+    period, width = P.period, P.lane_width
+    moving = False
+    for m in range(x_new.size):
+        changing = target[m] != lane[m]
+        el = elapsed[m] + P.dt
+        done = changing and el >= P.done_at
+        ln_out[m] = target[m] if done else lane[m]
+        elapsed[m] = np.nan if (done or not changing) else el
+        moving = moving or (changing and not done)
+    for m in range(x_new.size):
+        s_out[m] = _wrap(x_new[m], period) if P.periodic else x_new[m]
+    if not moving:
+        for m in range(x_new.size):
+            y[m] = ln_out[m] * width + path_at(pos_c, np.nan, P.duration, 0.0)
+            vy[m] = path_at(vel_c, np.nan, P.duration, 0.0)
+            ay[m] = path_at(acc_c, np.nan, P.duration, 0.0)
+        return
+    for m in range(x_new.size):
+        move = (target[m] - ln_out[m]) * width
+        y[m] = ln_out[m] * width + path_at(pos_c, elapsed[m], P.duration, move)
+        vy[m] = path_at(vel_c, elapsed[m], P.duration, move)
+        ay[m] = path_at(acc_c, elapsed[m], P.duration, move)
+
+
+_lane_changes = _jit(_lane_changes_py, _nrt=False)
+
+
 def _move_py(P, w, k, path, f):
     """1. Kinematics (eq. 1; with P.given, x(t+1) already in k.x_new from an outside integrator)
     with the pass-through net (dynamics.prevent_pass_through), lane changes advanced
     (simulate.advance_lane_changes) and the lateral motion (eq. 28, simulate.lateral) into
     f[F_Y], f[F_VY], f[F_AY]."""
-    pos_c, vel_c, acc_c = path
-    b_runs, n = w.x.shape
-    x, v, leader, target, lane, elapsed = w.x, w.v, w.leader, w.target, w.lane, w.elapsed
-    x_new, cap, lap, period = k.x_new, k.cap, k.lap, P.period
-    for b in range(b_runs):
-        has_leader = False
-        for i in range(n):
-            if not P.given:
-                x_new[b, i] = position_at(x[b, i], v[b, i], P.dt)
-            has_leader = has_leader or leader[b, i] >= 0
+    if not P.given:
+        _positions(w.x.reshape(-1), w.v.reshape(-1), P.dt, k.x_new.reshape(-1))
+    for b in range(w.x.shape[0]):
         if k.replay.on:  # a recorded scene: its x(t+1) and lanes
             _replay_advance(w, k, b)
-        if has_leader:
-            if P.periodic:
-                for i in range(n):
-                    j = leader[b, i]
-                    if j >= 0:
-                        d = _wrap(x[b, j], period) - _wrap(x[b, i], period)
-                        lap[i] = x[b, j] - x[b, i] - (d + period if d < 0 else d)
-                    else:
-                        lap[i] = 0.0
-            for _ in range(n):
-                for i in range(n):
-                    cap[i] = x_new[b, max(leader[b, i], 0)] - P.min_spacing
-                    if P.periodic:
-                        cap[i] = cap[i] - lap[i]
-                over = False
-                for i in range(n):
-                    if leader[b, i] >= 0 and x_new[b, i] > cap[i]:
-                        x_new[b, i] = cap[i]
-                        over = True
-                if not over:
-                    break
-        for i in range(n):
-            changing = target[b, i] != lane[b, i]
-            el = elapsed[b, i] + P.dt
-            done = changing and el >= P.done_at
-            ln = target[b, i] if done else lane[b, i]
-            k.ln[b, i] = ln
-            elapsed[b, i] = np.nan if (done or not changing) else el
-            k.s[b, i] = _wrap(x_new[b, i], period) if P.periodic else x_new[b, i]
-            move = (target[b, i] - ln) * P.lane_width
-            f[F_Y, b, i] = ln * P.lane_width + path_at(pos_c, elapsed[b, i], P.duration, move)
-            f[F_VY, b, i] = path_at(vel_c, elapsed[b, i], P.duration, move)
-            f[F_AY, b, i] = path_at(acc_c, elapsed[b, i], P.duration, move)
+        _pass_through_net(P, w, k, b)
+    _lane_changes(P, w, k, path, f)
 
 
 _move = _jit(_move_py, _nrt=False)
