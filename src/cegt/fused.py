@@ -10,7 +10,8 @@ a sequence of compiled phases, each a loop over the runs of the batch, in the or
 
   _move                      1. positions (eq. 1), the pass-through net, lane changes advanced,
                                 lateral motion (eq. 27-28)
-  _neighbours                2. one sort per run, leaders and followers (road.neighbours)
+  _neighbours                2. one sort per run (kept from the last step where it holds),
+                                leaders and followers (road.neighbours)
   _decide                    3. cooperation draws (eq. 13-15) and the built-in drivers' decisions
                                 (Algorithm 1 for CEGT and EGT; IDM and MOBIL)
   (outside drivers)             decided in Python on the whole batch, between two compiled calls
@@ -482,8 +483,10 @@ def work(b: int, n: int, n_lanes: int, n_trials: int, replay: Replay | None = No
     stack, values = kernels.pairwise_scratch()
     return Work(
         x_new=f(b, n), s=f(b, n), ln=i(b, n), ldr=i(b, n), flw=i(b, n), gap=f(b, n),
-        gap_b=f(b, n), v_ldr=f(b, n), a_ldr=f(b, n), gap_ldr=f(b, n), v_ldr2=f(b, n), by_s=i(b, n), e_veh=i(b, 2 * n), e_lane=i(b, 2 * n),
-        e_x=f(b, 2 * n), order=i(b, 2 * n), count=i(b), coop=f(b, n), a_c=np.zeros((b, n)),
+        gap_b=f(b, n), v_ldr=f(b, n), a_ldr=f(b, n), gap_ldr=f(b, n), v_ldr2=f(b, n),
+        by_s=np.tile(np.arange(n, dtype=np.int64), (b, 1)),  # a permutation: phase 2 starts there
+        e_veh=i(b, 2 * n), e_lane=i(b, 2 * n), e_x=f(b, 2 * n), order=i(b, 2 * n), count=i(b),
+        coop=f(b, n), a_c=np.zeros((b, n)),
         imitates=flag(b, n), best_j=i(b, n), target_speed=f(b, n), kind=i(b, n),
         p_imit=f(b, n), own_lc=flag(b, n), lc_request=flag(b, n), a_idm=f(b, n), v_new=f(b, n),
         in_pairs=i(b, n), rw=f(b, n), infl=f(b, n), n_pairs=i(b), fresh=i(b), cap=f(n),
@@ -718,14 +721,23 @@ _move = _jit(_move_py, _nrt=False)
 
 
 def _neighbours_py(P, w, k):
-    """2. Neighbours by one stable sort of road positions per run (road.neighbours)."""
+    """2. Neighbours by one stable sort of road positions per run (road.neighbours): none where
+    last step's order still holds (kernels._in_order), and a run in one lane with nobody
+    changing linked as one chain (kernels._chain), the results of _entries and _link."""
     b_runs, n = w.x.shape
     for b in range(b_runs):
         s, by_s = k.s[b], k.by_s[b]
-        if n <= kernels.SMALL_SORT:
+        if kernels._in_order(s, by_s):
+            pass  # last step's order still holds (the usual case)
+        elif n <= kernels.SMALL_SORT:
             _insertion(s, by_s)
         else:
             kernels._order_by_x(s, by_s)
+        if kernels._one_lane(k.ln[b], w.target[b]):
+            k.count[b] = kernels._chain(by_s, s, k.ln[b], P.length, P.periodic, P.period,
+                                        k.e_veh[b], k.e_lane[b], k.e_x[b], k.order[b],
+                                        k.ldr[b], k.flw[b], k.gap[b], k.gap_b[b])
+            continue
         k.count[b] = _entries(by_s, s, k.ln[b], w.target[b], k.starts, k.e_veh[b], k.e_lane[b],
                               k.e_x[b], k.order[b])
         _link(k.order[b], k.count[b], k.e_veh[b], k.e_lane[b], k.e_x[b], k.ln[b], P.length,

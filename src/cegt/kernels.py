@@ -110,6 +110,20 @@ def _insertion_order_py(x, order):
 
 
 _insertion_order = _jit(_insertion_order_py, _nrt=False)
+
+
+def _in_order_py(x, order):
+    """Whether the permutation `order` (last step's) already is _order_by_x of x: each x below
+    the next, or equal to it with the lower index first. False at a NaN (whose place only the
+    sort itself says)."""
+    for p in range(1, x.size):
+        lo, hi = order[p - 1], order[p]
+        if not (x[lo] < x[hi] or (x[lo] == x[hi] and lo < hi)):
+            return False
+    return True
+
+
+_in_order = _jit(_in_order_py, _nrt=False, inline="always")
 _order_by_x = _jit(_order_by_x_py)
 
 
@@ -179,6 +193,46 @@ def _link_py(order, count, e_veh, e_lane, e_x, lane, length, periodic, period, l
 
 
 _link = _jit(_link_py, _nrt=False)
+
+
+def _one_lane_py(lane, target):
+    """Whether every vehicle of a run is in one lane, none changing: its entries are then its
+    vehicles in x order (`_chain`)."""
+    for i in range(lane.size):
+        if lane[i] != lane[0] or target[i] != lane[i]:
+            return False
+    return True
+
+
+_one_lane = _jit(_one_lane_py, _nrt=False, inline="always")
+
+
+def _chain_py(by_x, x, lane, length, periodic, period, e_veh, e_lane, e_x, order, leader,
+              follower, gap, gap_behind):
+    """_entries and _link of a run in one lane with nobody changing (`_one_lane`); returns the
+    count. One entry a vehicle, in x order: each vehicle's leader is the next (on a ring the
+    first follows the last), its gap the same difference _link takes, linked where _link links
+    (a NaN gap links nobody: d < inf or d == inf is false for it alone)."""
+    n = x.size
+    for p in range(n):
+        i = by_x[p]
+        e_veh[p], e_lane[p], e_x[p], order[p] = i, lane[i], x[i], p
+        leader[i], follower[i], gap[i], gap_behind[i] = -1, -1, np.inf, np.inf
+    for p in range(n - 1 + periodic if n > 1 else 0):
+        lo = by_x[p]
+        if p == n - 1:
+            hi = by_x[0]
+            d = x[hi] + period - x[lo] - length
+        else:
+            hi = by_x[p + 1]
+            d = x[hi] - x[lo] - length
+        if d <= np.inf:
+            gap[lo], leader[lo] = d, hi
+            gap_behind[hi], follower[hi] = d, lo
+    return n
+
+
+_chain = _jit(_chain_py, _nrt=False, inline="always")
 
 
 def _neighbours(x, lane, target, length, periodic, period):
