@@ -1026,13 +1026,29 @@ def _reward_and_causal_py(P, w, k, f, row, clock):
 _reward_and_causal = _jit(_reward_and_causal_py, _nrt=False)
 
 
+def _wanting_py(desired, lane):
+    """Whether a vehicle of the flat arrays wants another lane than its own (a lane change can
+    start only for such a one: its draw is made only then)."""
+    wants = False
+    for m in range(lane.size):
+        wants = wants or desired[m] != lane[m]
+    return wants
+
+
+_wanting = _jit(_wanting_py, _nrt=False, inline="always")
+
+
 def _lane_change_starts_py(P, w, k, heads, runs, clock):
     """6. Lane-change starts: the driver's own where it decides them (MOBIL; an outside driver's
     `lane_change`), else the gap-acceptance rule (docs/model.md, step 8): with probability
     R_lane, if both new gaps are >= max(d_safe, time_gap * v)."""
     b_runs, n = w.x.shape
     period, length = P.period, P.length
+    if not _wanting(w.desired.reshape(-1), k.ln.reshape(-1)):
+        return  # nobody wants another lane (one lane, or all in their desired one)
     for b in range(b_runs):
+        if not _wanting(w.desired[b], k.ln[b]):
+            continue
         s_lane = _run_stream(heads[2], runs[b], clock[b] + 1)
         e_lane, e_x, order, count = k.e_lane[b], k.e_x[b], k.order[b], k.count[b]
         for i in range(n):
