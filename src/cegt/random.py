@@ -144,9 +144,19 @@ def _run_stream_py(head, run, step):
 _run_stream = jit(_run_stream_py, inline="always")
 
 
+_ONE_BITS = np.uint64(0x3FF0000000000000)  # 1.0
+_HALF_ULP_BITS = np.uint64(0x3CA0000000000000)  # 2^-53
+
+
 def _unit_py(z):
-    """`uniform` of 64 hashed bits: their top 53 as a fraction of 2^53."""
-    return np.float64(z >> np.uint64(11)) * 1.1102230246251565e-16
+    """`uniform` of 64 hashed bits: their top 53 as a fraction of 2^53, the same number as
+    float(z >> 11) * 2^-53, made with bit operations and exact additions alone (AVX2 has no
+    vector conversion of 64-bit integers, so the conversion would stop the grids' loops from
+    vectorising): the top 52 bits as the mantissa of a float in [1, 2), minus 1, plus 2^-53
+    for the 53rd bit. Both sums are exact: every value is a multiple of 2^-53 below 1."""
+    top = np.uint64(z >> np.uint64(12)) | _ONE_BITS
+    last = (np.uint64(0) - ((z >> np.uint64(11)) & np.uint64(1))) & _HALF_ULP_BITS
+    return (np.uint64(top).view(np.float64) - 1.0) + np.uint64(last).view(np.float64)
 
 
 _unit = jit(_unit_py, inline="always")
