@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 import cegt
-from cegt import kernels, road
+from cegt import causal, kernels, road
 from cegt.random import Draws, Purpose, normal, uniform
 
 pytestmark = pytest.mark.skipif(kernels.numba is None, reason="numba is not installed")
@@ -61,6 +61,35 @@ def test_random_kernel_equals_the_hash():
         assert np.array_equal(draws.uniform(purpose), grid)
         assert np.array_equal(draws.normal(purpose),
                               normal(11, runs[:, None], 13, np.arange(7)[None, :], purpose))
+
+
+
+def test_compiled_unit_of_the_bits_is_numpys():
+    """random._unit builds the float from bits and exact sums: numpy's conversion, bit for bit,
+    at the ends of the range and on every pattern of the low bits it keeps."""
+    edges = [0, 1, (1 << 11) - 1, 1 << 11, 1 << 12, (1 << 12) | (1 << 11), (1 << 63) | (1 << 11),
+             (1 << 64) - 1, (1 << 64) - (1 << 11), 1 << 63, ((1 << 53) - 1) << 11]
+    z = np.concatenate([np.array(edges, dtype=np.uint64),
+                        np.random.default_rng(3).integers(0, 2**63, 100_000, dtype=np.uint64)
+                        * np.uint64(2) + np.uint64(1)])
+
+    @kernels.numba.njit
+    def units(z):
+        out = np.empty(z.size)
+        for k in range(z.size):
+            out[k] = kernels._unit(z[k])
+        return out
+    expected = (z >> np.uint64(11)).astype(np.float64) * 2.0 ** -53
+    assert np.array_equal(units(z).view(np.uint64), expected.view(np.uint64))
+
+
+def test_compiled_thresholds_are_causals():
+    u = np.concatenate([[0.0, 1e-300, 0.25, 0.5, 0.75, 1 - 2.0 ** -53],
+                        np.random.default_rng(4).random(1000)]).reshape(2, 503)
+    for beta in (0.0, 1e-310, -3.0, 5.0):
+        expected = causal.imitation_threshold(u, 0.3, beta)
+        got = kernels.imitation_threshold(u.copy(), 0.3, beta)
+        assert np.array_equal(got.view(np.uint64), expected.view(np.uint64))
 
 
 @pytest.mark.parametrize("scenario", ["case1", "case2", "case2-paper", "highway"])

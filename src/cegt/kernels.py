@@ -18,6 +18,7 @@ from .random import (  # noqa: F401  (the compiled draws live with the numpy one
     _cos_2pi,
     _log,
     _run_stream,
+    _unit,
     _uniform_of,
     normal_grid,
     stream_head,
@@ -214,9 +215,20 @@ def neighbours(x, lane, target, length, period=None):
                                 float(period) if period is not None else 0.0)
 
 
+def _thresholds_py(u, alpha, beta):
+    """causal.threshold_at of every value of the flat array u, in place: a loop the compiler
+    vectorises (causal.imitation_threshold, a numba ufunc, calls the function value by value)."""
+    for k in range(u.size):
+        u[k] = causal.threshold_at(u[k], alpha, beta)
+
+
+_thresholds = _jit(_thresholds_py, _nrt=False)
+
+
 def imitation_threshold(u: np.ndarray, alpha: float, beta: float) -> np.ndarray:
-    """causal.imitation_threshold of the draws u, overwriting them."""
-    return causal.imitation_threshold(u, alpha, beta, out=u)
+    """causal.imitation_threshold of the draws u (C-contiguous), overwriting them."""
+    _thresholds(u.reshape(-1), float(alpha), float(beta))
+    return u
 
 
 def _vicinity_py(s, by_s, reward, radius, period, wanted, out):
