@@ -382,27 +382,41 @@ def _pairwise_scratch_py():
 pairwise_scratch = _jit(_pairwise_scratch_py)
 
 
+def _vehicle_totals_py(v, ttc, gap, events, threshold, v_sum, min_ttc, min_gap, below,
+                       events_vehicle):
+    """The per-vehicle part of _accumulate, over flat arrays."""
+    for m in range(v.size):
+        v_sum[m] += v[m]
+        t = ttc[m]
+        low = min_ttc[m]
+        min_ttc[m] = low if (low < t or np.isnan(low)) else t
+        g = np.inf if np.isnan(gap[m]) else gap[m]
+        low = min_gap[m]
+        min_gap[m] = low if (low < g or np.isnan(low)) else g
+        below[m] += t < threshold
+        events_vehicle[m] += events[m]
+
+
+_vehicle_totals = _jit(_vehicle_totals_py, _nrt=False, inline="always")
+
+
 def _accumulate(v, ttc, gap, kind, events, threshold, v_sum, min_ttc, min_gap, below, any_below,
                 imitation, evolutionary, events_vehicle):
-    """metrics.Totals.add as one loop (the same operations: sums, minima and counts)."""
+    """metrics.Totals.add as two loops (the same operations: sums, minima and counts): the
+    per-vehicle totals in one flat loop the compiler vectorises, then the per-run counts."""
     b_runs, n = v.shape
+    _vehicle_totals(v.reshape(-1), ttc.reshape(-1), gap.reshape(-1), events.reshape(-1),
+                    threshold, v_sum.reshape(-1), min_ttc.reshape(-1), min_gap.reshape(-1),
+                    below.reshape(-1), events_vehicle.reshape(-1))
     for b in range(b_runs):
-        any_b = False
+        any_b, imitating, evolving = False, 0, 0
         for i in range(n):
-            v_sum[b, i] += v[b, i]
-            t = ttc[b, i]
-            m = min_ttc[b, i]
-            min_ttc[b, i] = m if (m < t or np.isnan(m)) else t
-            g = np.inf if np.isnan(gap[b, i]) else gap[b, i]
-            m = min_gap[b, i]
-            min_gap[b, i] = m if (m < g or np.isnan(m)) else g
-            if t < threshold:
-                below[b, i] += 1
-                any_b = True
-            imitation[b] += kind[b, i] == 1
-            evolutionary[b] += kind[b, i] == 1 or kind[b, i] == 2
-            events_vehicle[b, i] += events[b, i]
+            any_b |= ttc[b, i] < threshold
+            imitating += kind[b, i] == 1
+            evolving += kind[b, i] == 1 or kind[b, i] == 2
         any_below[b] += any_b
+        imitation[b] += imitating
+        evolutionary[b] += evolving
 
 
 _accumulate_compiled = _jit(_accumulate)
