@@ -1007,15 +1007,6 @@ def _lane_change_starts_py(P, w, k, heads, runs, clock):
 _lane_change_starts = _jit(_lane_change_starts_py, _nrt=False)
 
 
-def _copy_py(source, out):
-    """out[:] = source, for 1-d arrays of the same size (no temporary: no runtime needed)."""
-    for m in range(source.size):
-        out[m] = source[m]
-
-
-_copy = _jit(_copy_py, _nrt=False)
-
-
 def _add_py(source, out):
     """out += source, for 1-d arrays of the same size."""
     for m in range(source.size):
@@ -1025,42 +1016,60 @@ def _add_py(source, out):
 _add = _jit(_add_py, _nrt=False)
 
 
+def _record_motion_py(P, w, k, f):
+    """x, v, a, the step reward and its running sum: recorded (f) and made the new state (w)."""
+    x_new, v_new, rw = k.x_new.reshape(-1), k.v_new.reshape(-1), k.rw.reshape(-1)
+    x, v, a, cum, reward = (w.x.reshape(-1), w.v.reshape(-1), w.a.reshape(-1),
+                            w.cum_reward.reshape(-1), w.reward.reshape(-1))
+    out_x, out_v, out_a, out_reward, out_cum = (f[F_X].reshape(-1), f[F_V].reshape(-1),
+                                                f[F_A].reshape(-1), f[F_REWARD].reshape(-1),
+                                                f[F_CUM_REWARD].reshape(-1))
+    for m in range(x.size):
+        x_m, v_m, r_m = x_new[m], v_new[m], rw[m]
+        a_m = (v_m - v[m]) / P.dt
+        cum_m = cum[m] + r_m
+        out_x[m], out_v[m], out_a[m], out_reward[m], out_cum[m] = x_m, v_m, a_m, r_m, cum_m
+        x[m], v[m], a[m], reward[m], cum[m] = x_m, v_m, a_m, r_m, cum_m
+
+
+def _record_causal_py(k, f):
+    """A_causal, C_i and P_imitation as recorded (CEGT's P_imitation follows: Loop._p_imitation)."""
+    a_c, infl, p_imit = k.a_c.reshape(-1), k.infl.reshape(-1), k.p_imit.reshape(-1)
+    out_a_c, out_infl, out_p = (f[F_A_CAUSAL].reshape(-1), f[F_INFLUENCE].reshape(-1),
+                                f[F_P_IMITATION].reshape(-1))
+    for m in range(a_c.size):
+        out_a_c[m], out_infl[m], out_p[m] = a_c[m], infl[m], p_imit[m]
+
+
+def _record_lanes_py(w, k, fi):
+    """The integer fields (lanes, kind, flags, lane changes), and the new lanes and leaders."""
+    ln, target, kind, in_pairs = (k.ln.reshape(-1), w.target.reshape(-1), k.kind.reshape(-1),
+                                  k.in_pairs.reshape(-1))
+    changes, lane, leader, ldr = (w.lane_changes.reshape(-1), w.lane.reshape(-1),
+                                  w.leader.reshape(-1), k.ldr.reshape(-1))
+    out_lane, out_target, out_kind, out_in, out_changing, out_changes = (
+        fi[I_LANE].reshape(-1), fi[I_TARGET].reshape(-1), fi[I_KIND].reshape(-1),
+        fi[I_IN_COLLISION].reshape(-1), fi[I_CHANGING].reshape(-1),
+        fi[I_LANE_CHANGES].reshape(-1))
+    for m in range(ln.size):
+        ln_m, target_m = ln[m], target[m]
+        out_lane[m], out_target[m], out_kind[m] = ln_m, target_m, kind[m]
+        out_in[m], out_changing[m], out_changes[m] = in_pairs[m] > 0, target_m != ln_m, changes[m]
+        lane[m], leader[m] = ln_m, ldr[m]
+
+
+_record_motion = _jit(_record_motion_py, _nrt=False, inline="always")
+_record_causal = _jit(_record_causal_py, _nrt=False, inline="always")
+_record_lanes = _jit(_record_lanes_py, _nrt=False, inline="always")
+
+
 def _record_py(P, w, k, f, fi):
-    """7. The new state, and what is recorded of it (FLOAT_FIELDS, INT_FIELDS): one flat loop over
-    the batch per field or two (few arrays a loop: the compiler vectorises it)."""
-    m_all = w.x.size
-    x_new, v_new, rw, ln = (k.x_new.reshape(-1), k.v_new.reshape(-1), k.rw.reshape(-1),
-                            k.ln.reshape(-1))
-    x, v, a, cum, target = (w.x.reshape(-1), w.v.reshape(-1), w.a.reshape(-1),
-                            w.cum_reward.reshape(-1), w.target.reshape(-1))
-    _copy(x_new, f[F_X].reshape(-1))
-    _copy(v_new, f[F_V].reshape(-1))
-    out_a = f[F_A].reshape(-1)
-    for m in range(m_all):
-        out_a[m] = (v_new[m] - v[m]) / P.dt
-    _copy(out_a, a)
-    _copy(rw, f[F_REWARD].reshape(-1))
-    _copy(k.a_c.reshape(-1), f[F_A_CAUSAL].reshape(-1))
-    for m in range(m_all):
-        cum[m] = cum[m] + rw[m]
-    _copy(cum, f[F_CUM_REWARD].reshape(-1))
-    _copy(k.infl.reshape(-1), f[F_INFLUENCE].reshape(-1))
-    _copy(k.p_imit.reshape(-1), f[F_P_IMITATION].reshape(-1))
-    _copy(ln, fi[I_LANE].reshape(-1))
-    _copy(target, fi[I_TARGET].reshape(-1))
-    _copy(k.kind.reshape(-1), fi[I_KIND].reshape(-1))
-    in_pairs, out_in = k.in_pairs.reshape(-1), fi[I_IN_COLLISION].reshape(-1)
-    for m in range(m_all):
-        out_in[m] = in_pairs[m] > 0
-    out_ch = fi[I_CHANGING].reshape(-1)
-    for m in range(m_all):
-        out_ch[m] = target[m] != ln[m]
-    _copy(w.lane_changes.reshape(-1), fi[I_LANE_CHANGES].reshape(-1))
-    _copy(x_new, x)
-    _copy(v_new, v)
-    _copy(ln, w.lane.reshape(-1))
-    _copy(rw, w.reward.reshape(-1))
-    _copy(k.ldr.reshape(-1), w.leader.reshape(-1))
+    """7. The new state, and what is recorded of it (FLOAT_FIELDS, INT_FIELDS): three flat loops
+    over the batch, each writing a few fields (few enough memory streams a loop that it runs at
+    the speed of the stores, and every loop vectorises)."""
+    _record_motion(P, w, k, f)
+    _record_causal(k, f)
+    _record_lanes(w, k, fi)
 
 
 _record = _jit(_record_py, _nrt=False)
