@@ -1172,6 +1172,15 @@ def _lane_change_starts_py(P, w, k, heads, runs, clock):
 _lane_change_starts = _jit(_lane_change_starts_py, _nrt=False)
 
 
+def _copy_py(source, out):
+    """out[:] = source, for 1-d arrays of the same size (no temporary: no runtime needed)."""
+    for m in range(source.size):
+        out[m] = source[m]
+
+
+_copy = _jit(_copy_py, _nrt=False)
+
+
 def _add_py(source, out):
     """out += source, for 1-d arrays of the same size."""
     for m in range(source.size):
