@@ -722,8 +722,9 @@ _move = _jit(_move_py, _nrt=False)
 
 def _neighbours_py(P, w, k):
     """2. Neighbours by one stable sort of road positions per run (road.neighbours): none where
-    last step's order still holds (kernels._in_order), and a run in one lane with nobody
-    changing linked as one chain (kernels._chain), the results of _entries and _link."""
+    last step's order still holds (kernels._in_order), a large run's resumed from it
+    (kernels._resort), and a run in one lane with nobody changing linked as one chain
+    (kernels._chain), the results of _entries and _link."""
     b_runs, n = w.x.shape
     for b in range(b_runs):
         s, by_s = k.s[b], k.by_s[b]
@@ -731,7 +732,7 @@ def _neighbours_py(P, w, k):
             pass  # last step's order still holds (the usual case)
         elif n <= kernels.SMALL_SORT:
             _insertion(s, by_s)
-        else:
+        elif not kernels._resort(s, by_s, 8 * n):  # a few vehicles passed others, or afresh
             kernels._order_by_x(s, by_s)
         if kernels._one_lane(k.ln[b], w.target[b]):
             k.count[b] = kernels._chain(by_s, s, k.ln[b], P.length, P.periodic, P.period,

@@ -124,6 +124,32 @@ def _in_order_py(x, order):
 
 
 _in_order = _jit(_in_order_py, _nrt=False, inline="always")
+
+
+def _resort_py(x, order, budget):
+    """order (a permutation: last step's) sorted by insertion from where it stands, by x then
+    index: _order_by_x's result when no x is NaN (that key orders every pair, as a stable sort
+    does), in O(N + moves) for an order that is nearly right. False, order still a permutation,
+    if an x is NaN or more than `budget` moves are needed: the caller then sorts afresh."""
+    for p in range(x.size):
+        if np.isnan(x[p]):
+            return False
+    moves = 0
+    for p in range(1, x.size):
+        cur = order[p]
+        q = p
+        while q > 0 and (x[order[q - 1]] > x[cur]
+                         or (x[order[q - 1]] == x[cur] and order[q - 1] > cur)):
+            order[q] = order[q - 1]
+            q -= 1
+        order[q] = cur
+        moves += p - q
+        if moves > budget:
+            return False
+    return True
+
+
+_resort = _jit(_resort_py, _nrt=False)
 _order_by_x = _jit(_order_by_x_py)
 
 
