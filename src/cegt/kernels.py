@@ -27,35 +27,78 @@ from .rewards import predicted_gap_at, trial_score_at
 
 
 def _first_best_py(vi, offsets, score):
-    """vi + the offset of the first maximum of `score` (numpy's argmax tie rule, eq. 25)."""
-    best = 0
-    for k in range(1, offsets.size):
-        if score[k] > score[best]:
-            best = k
-    return vi + offsets[best]
+    """vi + the offset of the first maximum of `score` (numpy's argmax tie rule, eq. 25; a NaN
+    score never wins, unless it is the first).
+
+    Four interleaved searches (trials k = 1, 5, 9, ... ; 2, 6, ... ; ...), each keeping its own
+    first maximum, then the greatest of the four, the lowest trial on ties: the same trial as
+    one search in order, with a quarter of its chain of dependent compares (the single chain
+    was a third of the time of a vehicle's trial scoring)."""
+    size = offsets.size
+    b0, m0 = 0, score[0]
+    if not m0 == m0:  # a NaN first: nothing is greater
+        return vi + offsets[0]
+    b1, b2, b3 = size, size, size
+    m1, m2, m3 = -np.inf, -np.inf, -np.inf
+    k = 1
+    while k + 3 < size:
+        s0, s1, s2, s3 = score[k], score[k + 1], score[k + 2], score[k + 3]
+        c0, c1, c2, c3 = s0 > m0, s1 > m1, s2 > m2, s3 > m3
+        m0, b0 = (s0 if c0 else m0), (k if c0 else b0)
+        m1, b1 = (s1 if c1 else m1), (k + 1 if c1 else b1)
+        m2, b2 = (s2 if c2 else m2), (k + 2 if c2 else b2)
+        m3, b3 = (s3 if c3 else m3), (k + 3 if c3 else b3)
+        k += 4
+    while k < size:
+        if score[k] > m0:
+            m0, b0 = score[k], k
+        k += 1
+    if m1 > m0 or (m1 == m0 and b1 < b0):
+        m0, b0 = m1, b1
+    if m3 > m2 or (m3 == m2 and b3 < b2):
+        m2, b2 = m3, b3
+    if m2 > m0 or (m2 == m0 and b2 < b0):
+        b0 = b2
+    return vi + offsets[b0]
 
 
 _first_best = _jit(_first_best_py, inline="always")
 
 
-def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
-                   penalty, d_safe, length, v_min, v_max, score):
-    """One vehicle's best trial speed (eq. 23-25): the loop form of policies.cegt.mutate, each
-    trial scored by rewards.trial_score_at.
-
-    The trial loop is branch-free (infeasible trials are masked to -inf) so that the compiler
-    vectorises it; the first maximum wins, as numpy's argmax. `score` is scratch space.
-    """
+def _scores_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base, penalty,
+               d_safe, length, v_min, v_max, score):
+    """score[k] = the score of trial k of one vehicle (rewards.trial_score_at), branch-free
+    (infeasible trials are -inf) so that the compiler vectorises it."""
     finite = np.isfinite(g)  # and so every predicted gap (rewards._safety_py)
     for k in range(offsets.size):
         t = vi + offsets[k]
         score[k] = trial_score_at(t, predicted_gap_at(g, vl, t, horizon), finite, rest, ex, n,
                                   safety_base, efficiency_base, penalty, d_safe, length, v_min,
                                   v_max)
+
+
+_scores = _jit(_scores_py, inline="always")
+
+
+def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
+                   penalty, d_safe, length, v_min, v_max, score):
+    """One vehicle's best trial speed (eq. 23-25): the loop form of policies.cegt.mutate, each
+    trial scored by rewards.trial_score_at (`_scores`); the first maximum wins, as numpy's argmax
+    (`_first_best`). `score` is scratch space. Inlined where called.
+
+    With four vehicles a run (the paper's cases) the trials are scored with n the constant 4:
+    v_avg's division by 4 is then exactly a multiplication by 0.25, which the compiler makes only
+    of a constant (a division is the dearest operation of a trial)."""
+    if n == 4.0:
+        _scores(vi, g, vl, rest, ex, offsets, 4.0, horizon, safety_base, efficiency_base,
+                penalty, d_safe, length, v_min, v_max, score)
+    else:
+        _scores(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base, penalty,
+                d_safe, length, v_min, v_max, score)
     return _first_best(vi, offsets, score)
 
 
-_best_trial = _jit(_best_trial_py, _nrt=False)
+_best_trial = _jit(_best_trial_py, inline="always")
 
 
 def _mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base,
@@ -271,7 +314,7 @@ def _vicinity_py(s, by_s, reward, radius, period, wanted, out):
         out[i] = best_j
 
 
-_vicinity = _jit(_vicinity_py, _nrt=False)
+_vicinity = _jit(_vicinity_py, inline="always")
 
 
 def _best_in_vicinity(s, reward, radius, period):
