@@ -408,6 +408,7 @@ class Games(NamedTuple):
     means: np.ndarray  # (H,) the leader's predicted mean speeds (predict._leader_means)
     scripted: bool  # a vehicle of the batch is scripted's
     script: Script  # its profile (`Script`)
+    sole: int  # the Drive code of every vehicle of the batch, -1 for several drivers
 
 
 def games(config: Config, codes: np.ndarray, seed: int, runs: np.ndarray) -> Games:
@@ -425,7 +426,8 @@ def games(config: Config, codes: np.ndarray, seed: int, runs: np.ndarray) -> Gam
         kind=np.empty(n, dtype=np.int64), predicts=not predict.is_default(config),
         prediction=predict.prediction_constants(config),
         means=np.empty(int(config.prediction.steps)), scripted=bool((codes == _SCRIPTED).any()),
-        script=script(config, config.n_steps + 2))
+        script=script(config, config.n_steps + 2),
+        sole=int(codes.flat[0]) if codes.size and bool((codes == codes.flat[0]).all()) else -1)
 
 
 def _play_py(w, k, g, b, game, diag):
@@ -505,6 +507,7 @@ _wrap = _jit(_wrap_py, inline="always")
 # The per-run helpers of the step, compiled without numba's runtime (jit.jit says why).
 _insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernels._link
 _vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
+_leaf_sum = kernels._leaf_sum
 
 
 # ---------------------------------------------------------------- a recorded scene (Replay)
@@ -683,6 +686,71 @@ def _neighbours_py(P, w, k):
 _neighbours = _jit(_neighbours_py, _nrt=False)
 
 
+def _cooperation_draws_py(P, w, k, head, runs, clock):
+    """Every vehicle's R_cooperation draw (eq. 13-15), whoever drives it: one run stream a run,
+    then a branch-free loop over its vehicles."""
+    b_runs, n = w.x.shape
+    for b in range(b_runs):
+        stream = _run_stream(head, runs[b], clock[b] + 1)
+        c_low, c_high = w.c_low[b], w.c_high[b]
+        for i in range(n):
+            k.coop[b, i] = cooperation_at(P.coop_scale, P.neg_lam, c_low, c_high,
+                                          _uniform_of(stream, i, 0))
+
+
+_cooperation_draws = _jit(_cooperation_draws_py, inline="always")
+
+
+def _evolutionary_py(P, w, k, sole, head, runs, clock, causal_noise, threshold,
+                     imitation_noise, offsets):
+    """Phase 3's decisions when every vehicle of the batch is CEGT's (sole == _CEGT) or every one
+    EGT's, scoring trials as the paper does: `_decide`'s operations for these drivers, without
+    the per-vehicle dispatch, in branch-free loops over a run's vehicles (the imitators' targets
+    made for every vehicle from a valid index and kept for the imitators)."""
+    b_runs, n = w.x.shape
+    nf = float(n)
+    cegt = sole == _CEGT
+    for b in range(b_runs):
+        imitating = False
+        if cegt:
+            c_bar = w.c_bar[b]
+            for i in range(n):
+                a_c = adjustment_at(P.cm, causal_noise[b, i], c_bar)
+                k.a_c[b, i] = a_c
+                imitates = a_c > threshold[b, i]
+                k.imitates[b, i] = imitates
+                imitating = imitating | imitates
+        else:
+            stream = _run_stream(head, runs[b], clock[b] + 1)
+            for i in range(n):
+                k.a_c[b, i] = 0.0
+                imitates = _uniform_of(stream, i, 0) < P.p_imitation
+                k.imitates[b, i] = imitates
+                imitating = imitating | imitates
+        v, ldr, gap = w.v[b], k.ldr[b], k.gap[b]
+        if imitating:
+            _vicinity(k.s[b], k.by_s[b], w.reward[b], P.vicinity, P.period, k.imitates[b],
+                      k.best_j[b])
+        v_sum = _leaf_sum(v, 0, n) if n <= 128 else _pairwise_sum(v, 0, n, k.stack, k.values)
+        for i in range(n):
+            imitates = k.imitates[b, i]
+            j = k.best_j[b, i] if imitates else i
+            k.target_speed[b, i] = imitation_target_at(v[j], P.sigma, imitation_noise[b, i])
+            k.kind[b, i] = IMITATION if imitates else MUTATION
+            k.p_imit[b, i] = P.p_imitation  # CEGT's is made afterwards, from A_causal (eq. 17)
+            k.own_lc[b, i] = False
+        for i in range(n):
+            if not k.imitates[b, i]:
+                vl = v[ldr[i]] if ldr[i] >= 0 else 0.0
+                k.target_speed[b, i] = _best_trial(
+                    v[i], gap[i], vl, v_sum - v[i], k.coop[b, i] + k.a_c[b, i], offsets, nf,
+                    P.horizon, P.safety_base, P.efficiency_base, P.penalty, P.d_safe, P.length,
+                    P.v_min, P.v_max, k.score)
+
+
+_evolutionary = _jit(_evolutionary_py, _nrt=False)
+
+
 def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imitation_noise,
                offsets, idm_c, mobil_c, g, nash_diag, stackelberg_diag):
     """3. Every vehicle's cooperation draw (eq. 13-15) and the decisions of the built-in drivers.
@@ -699,13 +767,15 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
     """
     b_runs, n = w.x.shape
     nf = float(n)
+    _cooperation_draws(P, w, k, heads[0], runs, clock)
+    if (g.sole == _CEGT or g.sole == _EGT) and not g.predicts:
+        _evolutionary(P, w, k, g.sole, heads[1], runs, clock, causal_noise, threshold,
+                      imitation_noise, offsets)
+        return
     for b in range(b_runs):
-        s_coop = _run_stream(heads[0], runs[b], clock[b] + 1)
         s_strategy = _run_stream(heads[1], runs[b], clock[b] + 1)
         any_imitating, any_idm = False, False
         for i in range(n):
-            u = _uniform_of(s_coop, i, 0)
-            k.coop[b, i] = cooperation_at(P.coop_scale, P.neg_lam, w.c_low[b], w.c_high[b], u)
             code = codes[b, i]
             imitates = False
             if code == _CEGT:
