@@ -26,6 +26,7 @@ import numpy as np
 
 from .config import Config
 from .dynamics import position_at
+from .kernels import _first_best
 from .policies.base import trial_offsets
 from .rewards import efficiency_at, predicted_gap_at, safety_known_at
 
@@ -35,9 +36,24 @@ except ImportError:  # numba is a dependency; without it the case reports a note
     numba = None
 
 
+def _trials_py(vi, gap, vl, led, rest, n, offsets, horizon, safety_base, efficiency_base, v_min,
+               v_max, score):
+    """score[k] of each trial speed of one vehicle (module docstring, step 3), branch-free so
+    that it vectorises."""
+    for k in range(offsets.size):
+        t = vi + offsets[k]
+        s = safety_known_at(predicted_gap_at(gap, vl, t, horizon), led, safety_base)
+        e = efficiency_at(t, (rest + t) / n, efficiency_base)
+        score[k] = s + e if (t >= v_min and t <= v_max) else -np.inf
+
+
 def _choose_py(x, v, steps, dt, offsets, horizon, safety_base, efficiency_base, length, v_min,
                v_max, dv_min, dv_max, target, score):
-    """`steps` steps of every run of (x, v) in place (module docstring); target, score scratch."""
+    """`steps` steps of every run of (x, v) in place (module docstring); target, score scratch.
+
+    The engine's own speed-ups of the same rule are the limit's too, so that it stays the
+    ceiling: the first maximum by kernels._first_best (four interleaved searches), and with
+    four vehicles a run v_avg's division by the constant 4 (a multiplication by 0.25)."""
     runs, n = x.shape
     for b in range(runs):
         for _ in range(steps):
@@ -52,21 +68,19 @@ def _choose_py(x, v, steps, dt, offsets, horizon, safety_base, efficiency_base, 
                 led = i > 0
                 gap = x[b, i - 1] - x[b, i] - length if led else 0.0
                 vl = v[b, i - 1] if led else 0.0
-                for k in range(offsets.size):  # branch-free, so that it vectorises
-                    t = vi + offsets[k]
-                    s = safety_known_at(predicted_gap_at(gap, vl, t, horizon), led, safety_base)
-                    e = efficiency_at(t, (rest + t) / n, efficiency_base)
-                    score[k] = s + e if (t >= v_min and t <= v_max) else -np.inf
-                best = 0
-                for k in range(1, offsets.size):
-                    if score[k] > score[best]:
-                        best = k
-                target[i] = vi + offsets[best]
+                if n == 4:
+                    _trials(vi, gap, vl, led, rest, 4.0, offsets, horizon, safety_base,
+                            efficiency_base, v_min, v_max, score)
+                else:
+                    _trials(vi, gap, vl, led, rest, float(n), offsets, horizon, safety_base,
+                            efficiency_base, v_min, v_max, score)
+                target[i] = _first_best(vi, offsets, score)
             for i in range(n):
                 vi = v[b, i]
                 v[b, i] = min(max(min(max(target[i], vi + dv_min), vi + dv_max), v_min), v_max)
 
 
+_trials = None if numba is None else numba.njit(cache=True, inline="always")(_trials_py)
 _choose = None if numba is None else numba.njit(cache=True, nogil=True, error_model="numpy")(
     _choose_py)
 
