@@ -507,7 +507,8 @@ _wrap = _jit(_wrap_py, inline="always")
 # The per-run helpers of the step, compiled without numba's runtime (jit.jit says why).
 _insertion, _entries, _link = kernels._insertion_order, kernels._entries, kernels._link
 _vicinity, _best_trial, _pairwise_sum = kernels._vicinity, kernels._best_trial, kernels._pairwise_sum
-_leaf_sum = kernels._leaf_sum
+_leaf_sum, _vicinity_apart, _best_trial_apart = (kernels._leaf_sum, kernels._vicinity_apart,
+                                                 kernels._best_trial_apart)
 
 
 # ---------------------------------------------------------------- a recorded scene (Replay)
@@ -687,8 +688,8 @@ _neighbours = _jit(_neighbours_py, _nrt=False)
 
 
 def _cooperation_draws_py(P, w, k, head, runs, clock):
-    """Every vehicle's R_cooperation draw (eq. 13-15), whoever drives it: one run stream a run,
-    then a branch-free loop over its vehicles."""
+    """Every vehicle's R_cooperation draw (eq. 13-15), as `_decide` draws it: one run stream a
+    run, then a branch-free loop over its vehicles (CEGT or EGT alone, `_evolutionary`)."""
     b_runs, n = w.x.shape
     for b in range(b_runs):
         stream = _run_stream(head, runs[b], clock[b] + 1)
@@ -767,15 +768,18 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
     """
     b_runs, n = w.x.shape
     nf = float(n)
-    _cooperation_draws(P, w, k, heads[0], runs, clock)
     if (g.sole == _CEGT or g.sole == _EGT) and not g.predicts:
+        _cooperation_draws(P, w, k, heads[0], runs, clock)
         _evolutionary(P, w, k, g.sole, heads[1], runs, clock, causal_noise, threshold,
                       imitation_noise, offsets)
         return
     for b in range(b_runs):
+        s_coop = _run_stream(heads[0], runs[b], clock[b] + 1)
         s_strategy = _run_stream(heads[1], runs[b], clock[b] + 1)
         any_imitating, any_idm = False, False
         for i in range(n):
+            u = _uniform_of(s_coop, i, 0)
+            k.coop[b, i] = cooperation_at(P.coop_scale, P.neg_lam, w.c_low[b], w.c_high[b], u)
             code = codes[b, i]
             imitates = False
             if code == _CEGT:
@@ -794,8 +798,8 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
             any_imitating = any_imitating or imitates
         v, ldr, gap = w.v[b], k.ldr[b], k.gap[b]
         if any_imitating:
-            _vicinity(k.s[b], k.by_s[b], w.reward[b], P.vicinity, P.period, k.imitates[b],
-                      k.best_j[b])
+            _vicinity_apart(k.s[b], k.by_s[b], w.reward[b], P.vicinity, P.period, k.imitates[b],
+                            k.best_j[b])
         v_sum = _pairwise_sum(v, 0, n, k.stack, k.values)
         if any_idm:
             for i in range(n):
@@ -842,7 +846,7 @@ def _decide_py(P, w, k, codes, heads, runs, clock, causal_noise, threshold, imit
                 k.kind[b, i] = MUTATION
             else:
                 vl = v[ldr[i]] if ldr[i] >= 0 else 0.0
-                k.target_speed[b, i] = _best_trial(
+                k.target_speed[b, i] = _best_trial_apart(
                     v[i], gap[i], vl, v_sum - v[i], k.coop[b, i] + k.a_c[b, i], offsets, nf,
                     P.horizon, P.safety_base, P.efficiency_base, P.penalty, P.d_safe, P.length,
                     P.v_min, P.v_max, k.score)

@@ -101,6 +101,17 @@ def _best_trial_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, effici
 _best_trial = _jit(_best_trial_py, inline="always")
 
 
+def _best_trial_apart_py(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
+                         penalty, d_safe, length, v_min, v_max, score):
+    """`_best_trial` compiled apart, a call: for a caller with many other paths (the mixed
+    drivers' loop of fused._decide), whose code an inlined copy makes slower."""
+    return _best_trial(vi, g, vl, rest, ex, offsets, n, horizon, safety_base, efficiency_base,
+                       penalty, d_safe, length, v_min, v_max, score)
+
+
+_best_trial_apart = _jit(_best_trial_apart_py, _nrt=False)
+
+
 def _mutate_best(v, gap, v_leader, v_sum, extra, offsets, n, horizon, safety_base,
                  efficiency_base, penalty, d_safe, length, v_min, v_max):
     """Best trial speed of every vehicle (see _best_trial)."""
@@ -315,6 +326,14 @@ def _vicinity_py(s, by_s, reward, radius, period, wanted, out):
 
 
 _vicinity = _jit(_vicinity_py, inline="always")
+
+
+def _vicinity_apart_py(s, by_s, reward, radius, period, wanted, out):
+    """`_vicinity` compiled apart, a call (see `_best_trial_apart`)."""
+    _vicinity(s, by_s, reward, radius, period, wanted, out)
+
+
+_vicinity_apart = _jit(_vicinity_apart_py, _nrt=False)
 
 
 def _best_in_vicinity(s, reward, radius, period):
