@@ -339,6 +339,7 @@ class Work(NamedTuple):
     v_mean: np.ndarray  # ... the run's v_avg (eq. 12) and ...
     samples: np.ndarray  # ... its causal sample count after the step, beside each vehicle
     infl: np.ndarray  # C_i
+    total: np.ndarray  # (runs,) R_total (eq. 4)
     n_pairs: np.ndarray  # (runs,)
     fresh: np.ndarray  # (runs,) new contact events
     cap: np.ndarray  # (vehicles,) scratch of one run
@@ -490,7 +491,7 @@ def work(b: int, n: int, n_lanes: int, n_trials: int, replay: Replay | None = No
         imitates=flag(b, n), best_j=i(b, n), target_speed=f(b, n), kind=i(b, n),
         p_imit=f(b, n), own_lc=flag(b, n), lc_request=flag(b, n), a_idm=f(b, n), v_new=f(b, n),
         in_pairs=i(b, n), rw=f(b, n), v_lead=f(b, n), v_mean=f(b, n),
-        samples=f(b, n), infl=f(b, n), n_pairs=i(b), fresh=i(b), cap=f(n),
+        samples=f(b, n), infl=f(b, n), total=f(b), n_pairs=i(b), fresh=i(b), cap=f(n),
         lap=np.zeros(n), slowed=f(n), starts=i(n_lanes + 1), score=f(n_trials), stack=stack,
         values=values, replay=no_replay() if replay is None else replay)
 
@@ -1006,23 +1007,33 @@ def _causal_update_py(P, w, k):
 _causal_update = _jit(_causal_update_py, _nrt=False)
 
 
-def _run_rows_py(P, w, k, row, clock):
-    """Each run's C_bar, R_total, E_causal (eq. 3-5), its C_low and C_high (eq. 14-15), and
-    its row (ROW_FIELDS)."""
+def _run_sums_py(w, k):
+    """Each run's sums over its vehicles of C_i (into C_bar, divided by `_run_rows`) and of the
+    step reward (R_total, into Work.total)."""
     b_runs, n = w.x.shape
-    nf = float(n)
     infl, rw = k.infl.reshape(-1), k.rw.reshape(-1)
     for b in range(b_runs):
+        w.c_bar[b] = _row_sum(infl, b * n, n, k.stack, k.values)
+        k.total[b] = _row_sum(rw, b * n, n, k.stack, k.values)
+
+
+_run_sums = _jit(_run_sums_py, _nrt=False)
+
+
+def _run_rows_py(P, w, k, row, clock):
+    """Each run's C_bar, E_causal (eq. 3-5), its C_low and C_high (eq. 14-15), and its row
+    (ROW_FIELDS), from its sums (`_run_sums`): elementwise over the runs."""
+    b_runs, n = w.x.shape
+    nf = float(n)
+    for b in range(b_runs):
         step = clock[b]
-        c_bar_b = _row_sum(infl, b * n, n, k.stack, k.values) / nf
-        total = _row_sum(rw, b * n, n, k.stack, k.values)
+        c_bar_b = w.c_bar[b] / nf
+        total = k.total[b]
         e_causal = effectiveness_at(total / nf, P.cm, c_bar_b, mean_total_at(w.total_sum[b], step))
         colliding = float(k.n_pairs[b])
-        if step == 0:
-            w.c_low[b], w.c_high[b] = colliding, colliding
-        else:
-            w.c_low[b] = w.c_low[b] if w.c_low[b] < colliding else colliding
-            w.c_high[b] = w.c_high[b] if w.c_high[b] > colliding else colliding
+        low, high = w.c_low[b], w.c_high[b]
+        w.c_low[b] = colliding if step == 0 else (low if low < colliding else colliding)
+        w.c_high[b] = colliding if step == 0 else (high if high > colliding else colliding)
         w.total_sum[b] = w.total_sum[b] + total
         w.c_bar[b] = c_bar_b
         row[R_C_BAR, b], row[R_E_CAUSAL, b] = c_bar_b, e_causal
@@ -1041,6 +1052,7 @@ def _reward_and_causal_py(P, w, k, f, row, clock):
     _reward_terms(P, k, f)
     _ttc_fields(k, f)
     _causal_update(P, w, k)
+    _run_sums(w, k)
     _run_rows(P, w, k, row, clock)
 
 
