@@ -238,23 +238,23 @@ def _chain_py(by_x, x, lane, length, periodic, period, e_veh, e_lane, e_x, order
     """_entries and _link of a run in one lane with nobody changing (`_one_lane`); returns the
     count. One entry a vehicle, in x order: each vehicle's leader is the next (on a ring the
     first follows the last), its gap the same difference _link takes, linked where _link links
-    (a NaN gap links nobody: d < inf or d == inf is false for it alone)."""
+    (a NaN gap links nobody: d < inf or d == inf is false for it alone). One pass: the gap to
+    the vehicle behind is the last one's gap ahead (across the seam for the first, on a ring)."""
     n = x.size
+    seam = periodic == 1 and n > 1
+    behind = by_x[n - 1] if seam else -1
+    d_seam = x[by_x[0]] + period - x[behind] - length if seam else np.nan
+    d_behind = d_seam
     for p in range(n):
         i = by_x[p]
         e_veh[p], e_lane[p], e_x[p], order[p] = i, lane[i], x[i], p
-        leader[i], follower[i], gap[i], gap_behind[i] = -1, -1, np.inf, np.inf
-    for p in range(n - 1 + periodic if n > 1 else 0):
-        lo = by_x[p]
-        if p == n - 1:
-            hi = by_x[0]
-            d = x[hi] + period - x[lo] - length
-        else:
-            hi = by_x[p + 1]
-            d = x[hi] - x[lo] - length
-        if d <= np.inf:
-            gap[lo], leader[lo] = d, hi
-            gap_behind[hi], follower[hi] = d, lo
+        ahead = by_x[p + 1] if p < n - 1 else (by_x[0] if seam else -1)
+        d = x[ahead] - x[i] - length if p < n - 1 else d_seam
+        linked = d <= np.inf
+        leader[i], gap[i] = (ahead, d) if linked else (-1, np.inf)
+        linked = d_behind <= np.inf
+        follower[i], gap_behind[i] = (behind, d_behind) if linked else (-1, np.inf)
+        behind, d_behind = i, d
     return n
 
 
