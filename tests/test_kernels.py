@@ -133,3 +133,52 @@ def test_whole_ring_runs_are_identical_with_and_without_kernels(engine_paths, n)
     a, b = engine_paths.both(cegt.simulate, "ring", **kwargs)
     pd.testing.assert_frame_equal(a.trajectories, b.trajectories, check_exact=True)
     pd.testing.assert_frame_equal(a.runs, b.runs, check_exact=True)
+
+
+def _rough_positions(rng, n):
+    """Positions with ties, signed zeros, an inf or a NaN now and then."""
+    x = np.round(rng.uniform(0, 50, n), int(rng.integers(0, 2)))
+    for value, p in ((np.nan, 0.05), (np.inf, 0.05), (-0.0, 0.1), (0.0, 0.1)):
+        if rng.random() < p:
+            x[rng.integers(0, n)] = value
+    return x
+
+
+def test_the_order_from_last_step_is_the_stable_sort():
+    rng = np.random.default_rng(3)
+    for _ in range(2000):
+        n = int(rng.integers(1, 120))
+        x = _rough_positions(rng, n)
+        last = (rng.permutation(n) if rng.random() < 0.3
+                else np.argsort(x + rng.normal(0, 0.5, n), kind="stable"))
+        order = last.copy()
+        resorted = kernels._resort(x, order, 8 * n)
+        assert np.array_equal(np.sort(order), np.arange(n))  # a permutation either way
+        if resorted:
+            assert np.array_equal(order, np.argsort(x, kind="stable"))
+        if kernels._in_order(x, last):
+            assert np.array_equal(last, np.argsort(x, kind="stable"))
+
+
+def test_one_lane_chain_equals_entries_and_links():
+    rng = np.random.default_rng(4)
+    for _ in range(3000):
+        n, periodic = int(rng.integers(1, 8)), int(rng.integers(0, 2))
+        x = _rough_positions(rng, n)
+        lane = np.full(n, int(rng.integers(0, 3)), dtype=np.int64)
+        by_x = np.empty(n, dtype=np.int64)
+        kernels._insertion_order(x, by_x)
+        assert kernels._one_lane(lane, lane)
+        made = []
+        for chain in (False, True):
+            e = [np.full(2 * n, -7, dtype=np.int64), np.full(2 * n, -7, dtype=np.int64),
+                 np.full(2 * n, -7.0), np.full(2 * n, -7, dtype=np.int64)]
+            out = [np.full(n, -9, dtype=np.int64), np.full(n, -9, dtype=np.int64),
+                   np.full(n, -9.0), np.full(n, -9.0)]
+            if chain:
+                count = kernels._chain(by_x, x, lane, 5.0, periodic, 50.0, *e, *out)
+            else:
+                count = kernels._entries(by_x, x, lane, lane, np.empty(5, dtype=np.int64), *e)
+                kernels._link(e[3], count, e[0], e[1], e[2], lane, 5.0, periodic, 50.0, *out)
+            made.append((count, [a.tobytes() for a in e + out]))
+        assert made[0] == made[1]
