@@ -11,9 +11,11 @@ blocks (never by removing a sample).
 
 Each equation is one function of single values: Welford's update (`welford`, branch-free, so the
 same function over arrays), the correlation (`_influence_py`), A_causal (`adjustment_of`), the
-imitation threshold (`_threshold_py`), E_causal (`_effectiveness_py`) and the mean total reward
-before a step (`_mean_total_py`); their compiled one-value forms (`*_at`) are what cegt.fused
-inlines, and their array forms (jit.elementwise) what the numpy step calls.
+imitation threshold (`_threshold_py`), P_imitation (`_probability_py`), E_causal
+(`_effectiveness_py`) and the mean total reward before a step (`_mean_total_py`); their compiled
+one-value forms (`*_at`) are what cegt.fused inlines, and their array forms (jit.elementwise)
+what the numpy step calls. P_imitation, recorded only, is made by cegt.fused after each block of
+steps, by one compiled loop (`imitation_probability_block`).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .jit import elementwise, jit
-from .random import _log
+from .random import _exp, _log
 
 REL_TOL = 1e-12  # a variance below this fraction of n * mean^2 is rounding noise (D1)
 
@@ -188,16 +190,57 @@ def sample(x: np.ndarray, step_reward: np.ndarray, cum_reward: np.ndarray, k: in
     return p, r
 
 
+def _probability_py(a, alpha, beta):
+    """P_imitation = 1 / (1 + exp(-beta (A_causal - alpha))) (eq. 17) of one vehicle; P_mutation
+    = 1 - P (eq. 18). The exp is cegt.random's arithmetic one: the same bits on every machine
+    (numpy's tanh, used before, is its own SIMD code per instruction set) and a loop of it
+    vectorises. P is within 2.5 ulp of the sigmoid of z = -beta (A - alpha) as rounded
+    (tests/test_imitation_probability.py). A = +inf gives 1 and -inf 0 (beta > 0), NaN gives NaN;
+    beta = 0 gives 1/2 for every A, +-inf and NaN too (a flat sigmoid; the decision's threshold
+    reads it so: R < 1/2)."""
+    z = -beta * (a - alpha) if beta != 0.0 else 0.0
+    return 1.0 / (1.0 + _exp(z))
+
+
+imitation_probability_at = jit(_probability_py, _nrt=False, inline="always")
+_probability = elementwise(_probability_py, ["float64(float64, float64, float64)"])
+
+
 def imitation_probability(a_causal: np.ndarray, alpha: float, beta: float,
                           out: np.ndarray | None = None) -> np.ndarray:
-    """P_imitation = 1 / (1 + exp(-beta (A_causal - alpha))) (eq. 17); P_mutation = 1 - P (eq. 18).
-    Written to `out` if given (it may be a_causal itself)."""
-    out = np.subtract(a_causal, alpha, out=out)  # 0.5 (1 + tanh(0.5 beta (A - alpha))), in place
-    out *= 0.5 * beta
-    np.tanh(out, out=out)
-    out += 1.0
-    out *= 0.5
-    return out
+    """`_probability_py` of every A_causal (into `out` if given: it may be a_causal itself)."""
+    return _probability(a_causal, float(alpha), float(beta), out=out)
+
+
+def _probability_block(floats, a_field, p_field, cegt, alpha, beta):
+    """`_probability_py` of a block of recorded steps, floats (steps, fields, vehicles): field
+    `p_field` from field `a_field`, of the vehicles where `cegt` (vehicles,) holds, or of every
+    vehicle if `cegt` is empty. One flat loop a step over contiguous rows, which vectorises."""
+    for s in range(floats.shape[0]):
+        a, p = floats[s, a_field], floats[s, p_field]
+        if cegt.size == 0:
+            for j in range(a.size):
+                p[j] = imitation_probability_at(a[j], alpha, beta)
+        else:
+            for j in range(a.size):
+                new = imitation_probability_at(a[j], alpha, beta)
+                p[j] = new if cegt[j] else p[j]
+
+
+_probability_block_compiled = jit(_probability_block, _nrt=False)
+_EVERY = np.zeros(0, dtype=np.bool_)
+
+
+def imitation_probability_block(floats: np.ndarray, a_field: int, p_field: int,
+                                cegt: np.ndarray | None, alpha: float, beta: float) -> None:
+    """P_imitation (eq. 17) of a block of recorded steps from their A_causal, in place: `floats`
+    is a C-contiguous (steps, fields, runs, vehicles) block of the recorder, `a_field` and
+    `p_field` the indices of A_causal and P_imitation. Written where `cegt` (runs, vehicles)
+    holds (None: every vehicle); the others keep theirs."""
+    flat = floats.reshape(*floats.shape[:2], -1)  # a view: the block is contiguous
+    _probability_block_compiled(flat, np.int64(a_field), np.int64(p_field),
+                                _EVERY if cegt is None else cegt.reshape(-1), float(alpha),
+                                float(beta))
 
 
 def _threshold_py(u, alpha, beta):

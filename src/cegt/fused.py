@@ -37,10 +37,11 @@ then run on those positions, one step a call.
 
 What depends on the draws alone is made for a block of steps beforehand: the normal draws
 (kernels.normal_grid) and the imitation thresholds on A_causal (causal.imitation_threshold, the
-form of eq. 17 both paths decide with); the recorded P_imitation (numpy's tanh) is made
-afterwards. Used when the kernels are on, the motion is the engine's own or a `Move`'s, the causal
-window never wraps within the run and no reading switch is set (`supports`); everything else
-takes `simulate.step`. A recorded scene (cegt.realtraffic) comes as a `Replay`: its replayed
+form of eq. 17 both paths decide with); the recorded P_imitation (eq. 17 itself, with
+cegt.random's arithmetic exp: causal.imitation_probability_block) is made afterwards. Used when
+the kernels are on, the motion is the engine's own or a `Move`'s, the causal window never wraps
+within the run and no reading switch is set (`supports`); everything else takes
+`simulate.step`. A recorded scene (cegt.realtraffic) comes as a `Replay`: its replayed
 vehicles are Drive.REPLAY, and three guarded hooks (`_replay_advance` in phase 1,
 `_replay_decide` in phase 3, `_replay_correct` after phase 7) do what the numpy step's outside
 hooks `advance` and `correct` (realtraffic.replay.Replayer) do. Nash and Stackelberg decide
@@ -1577,14 +1578,8 @@ class Loop:
         if kept.size:
             held, alpha, beta = slice(kept[0], kept[-1] + 1), self.config.causal.alpha, \
                 self.config.causal.beta
-            floats = recorder.floats[held]
-            if self.cegt_mask is None:
-                causal.imitation_probability(floats[:, F_A_CAUSAL], alpha, beta,
-                                             out=floats[:, F_P_IMITATION])
-            else:
-                np.copyto(floats[:, F_P_IMITATION],
-                          causal.imitation_probability(floats[:, F_A_CAUSAL], alpha, beta),
-                          where=self.cegt_mask)
+            causal.imitation_probability_block(recorder.floats[held], F_A_CAUSAL, F_P_IMITATION,
+                                               self.cegt_mask, alpha, beta)
 
     def _step_outside(self, recorder) -> None:
         """One step with outside drivers: phases 1-3 compiled, one decide call per outside driver

@@ -65,11 +65,12 @@ def uniform(seed, run, step, vehicle, purpose, draw=0) -> np.ndarray:
     return (bits(seed, run, step, vehicle, purpose, draw) >> _S11).astype(np.float64) * _TO_UNIT
 
 
-# The natural log and cos(2 pi u) of the normal draws, from IEEE arithmetic and bit operations
-# alone: no libm or SVML call, whose rounding differs between libraries and instruction sets, so a
-# draw is the same number in numpy and in the compiled step on every machine (numba emits no fused
-# multiply-add without fast-math). Each function takes an array (numpy) or a float (compiled).
-# The minimax coefficients are fdlibm's (Sun Microsystems 1993: e_log.c, k_cos.c, k_sin.c).
+# The natural log and cos(2 pi u) of the normal draws, and the exp of eq. 17's P_imitation
+# (cegt.causal), from IEEE arithmetic and bit operations alone: no libm or SVML call, whose
+# rounding differs between libraries and instruction sets, so a value is the same number in numpy
+# and in the compiled step on every machine (numba emits no fused multiply-add without fast-math).
+# The log and cos take an array (numpy) or a float (compiled), the exp a float. The minimax
+# coefficients are fdlibm's (Sun Microsystems 1993: e_log.c, e_exp.c, k_cos.c, k_sin.c).
 _LN2_HI, _LN2_LO = 6.93147180369123816490e-01, 1.90821492927058770002e-10
 _LG = (6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01,
        2.222219843214978396e-01, 1.818357216161805012e-01, 1.531383769920937332e-01,
@@ -82,6 +83,12 @@ _MANTISSA = np.int64((1 << 52) - 1)
 _EXPONENT_ONE = np.int64(1023 << 52)  # the exponent bits of 1.0
 _SQRT2_MANTISSA = np.int64(0x6A09E667F3BCD)  # sqrt(2) = 1.6A09E667F3BCD (hex) * 2^0
 _TWO_PI = 6.283185307179586
+_EXP = (1.66666666666666019037e-01, -2.77777777770155933842e-03, 6.61375632143793436117e-05,
+        -1.65339022054652515390e-06, 4.13813679705723846039e-08)
+_INV_LN2 = 1.44269504088896338700e+00
+_ROUNDER = 6755399441055744.0  # 1.5 * 2^52: x + it rounds x to an integer, held in the low bits
+_ROUNDER_BITS = np.int64(0x4338000000000000)
+_EXP_LIMIT = 1100.0  # exp of beyond +-1100 is inf or 0 already; 2^k stays two normal factors
 
 
 def log_positive(x):
@@ -99,6 +106,33 @@ def log_positive(x):
          + w * (_LG[1] + w * (_LG[3] + w * _LG[5])))
     half_f2 = 0.5 * f * f
     return k * _LN2_HI - ((half_f2 - (s * (half_f2 + r) + k * _LN2_LO)) - f)
+
+
+def exp_arithmetic(x):
+    """e^x of a float (fdlibm's method, e_exp.c): x = k ln2 + r with |r| <= ln2 / 2 (ln2 split
+    in a high part whose product with k is exact, and a low part), e^r = 1 + 2r / (2 - c) with c
+    by a minimax polynomial in r^2, then 2^k e^r. Branch-free, so a loop of it vectorises: k is
+    rounded by adding 1.5 * 2^52, which leaves k in the low bits (AVX2 has no vector conversion
+    of floats to 64-bit integers), and 2^k is two factors built as exponent bits, 2^(k >> 1) and
+    2^(k - (k >> 1)), so that a result out of range rounds once, to inf, a subnormal or 0. x is
+    first clamped to [-1100, 1100] by two selects that keep a NaN (so +-inf give inf and 0, NaN
+    gives NaN; np.maximum and np.minimum, which would take arrays too, compile to several
+    operations a value). Within 1 ulp of the true value (tests/test_imitation_probability.py)."""
+    x = _EXP_LIMIT if x > _EXP_LIMIT else x
+    x = -_EXP_LIMIT if x < -_EXP_LIMIT else x
+    rounded = x * _INV_LN2 + _ROUNDER
+    k = np.float64(rounded).view(np.int64) - _ROUNDER_BITS
+    kf = rounded - _ROUNDER
+    hi = x - kf * _LN2_HI
+    lo = kf * _LN2_LO
+    r = hi - lo
+    t = r * r
+    c = r - t * (_EXP[0] + t * (_EXP[1] + t * (_EXP[2] + t * (_EXP[3] + t * _EXP[4]))))
+    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
+    half = k >> 1
+    first = np.int64((half + 1023) << 52).view(np.float64)
+    second = np.int64((k - half + 1023) << 52).view(np.float64)
+    return (y * first) * second
 
 
 def cos_2pi(u):
@@ -217,6 +251,7 @@ def uniform_grid(seed: int, purpose: int, runs: np.ndarray, steps, n: int, draw:
 
 
 _log = jit(log_positive, inline="always")
+_exp = jit(exp_arithmetic, inline="always")
 _cos_2pi = jit(cos_2pi, inline="always")
 
 
