@@ -1304,10 +1304,12 @@ class Loop:
             self.move(w.x, w.v, w.lane, w.target, w.elapsed, w.lane_changes, self.work.x_new)
 
     def _game_rows(self, count: int) -> tuple[np.ndarray, np.ndarray]:
-        """The per-run diagnostics the game deciders write for `count` steps, (count, runs, k)."""
+        """The per-run diagnostics the game deciders write for `count` steps, (count, runs, k);
+        (count, 0, k) for a game nobody plays (never read: fresh memory costs page faults)."""
         b = self.world.x.shape[0]
-        return (np.full((count, b, len(nash.DIAGNOSTICS)), np.nan),
-                np.full((count, b, len(stackelberg.DIAGNOSTICS)), np.nan))
+        return tuple(np.full((count, b if played else 0, len(names)), np.nan)
+                     for played, names in ((self.games.nash, nash.DIAGNOSTICS),
+                                           (self.games.stackelberg, stackelberg.DIAGNOSTICS)))
 
     def _game_diagnostics(self, nash_diag: np.ndarray,
                           stackelberg_diag: np.ndarray) -> dict[str, np.ndarray]:
