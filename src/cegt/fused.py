@@ -1197,7 +1197,7 @@ class Loop:
                              replay._replace(clock=self.clock))
         self.row_heads = tuple(kernels.stream_head(seed, p) for p in (
             Purpose.IMITATION_NOISE, Purpose.CAUSAL_NOISE, Purpose.STRATEGY))
-        self.draws = None
+        self.draws = self.rows = None  # buffers taken at the first block (`release`)
         if self.outside:
             self.style = run_style(config, seed, runs)
             self.seen = self._seen()
@@ -1277,7 +1277,7 @@ class Loop:
         c, b = self.config, self.world.x.shape[0]
         steps, causal_noise, threshold, imitation_noise = self._draws(count)
         slots = recorder.reserve(steps)
-        rows = np.empty((count, len(ROW_FIELDS), b))
+        rows = self._row_buffer(count)
         nash_diag, stackelberg_diag = self._game_rows(count)
         t = recorder.totals
         for j, k in [(0, count)] if self.move is None else [(j, j + 1) for j in range(count)]:
@@ -1302,6 +1302,14 @@ class Loop:
         if self.move is not None:
             w = self.world
             self.move(w.x, w.v, w.lane, w.target, w.elapsed, w.lane_changes, self.work.x_new)
+
+    def _row_buffer(self, count: int) -> np.ndarray:
+        """Where the compiled step writes the per-run rows of `count` steps, (count, ROW_FIELDS,
+        runs): one buffer for the batch (fresh memory costs page faults), as the recorder's
+        `commit` copies out what it keeps."""
+        if self.rows is None:
+            self.rows = POOL.take((BLOCK, len(ROW_FIELDS), self.world.x.shape[0]))
+        return self.rows[:count]
 
     def _game_rows(self, count: int) -> tuple[np.ndarray, np.ndarray]:
         """The per-run diagnostics the game deciders write for `count` steps, (count, runs, k);
@@ -1438,8 +1446,8 @@ class Loop:
             self.seen = self._seen()
 
     def release(self) -> None:
-        """Give the draw buffer back (storage.POOL) once the batch is done: nothing outside the
-        loop ever sees it (thresholds and noise are read by the compiled step alone)."""
-        draws, self.draws = self.draws, None
-        if draws is not None:
-            POOL.give(draws)
+        """Give the draw and row buffers back (storage.POOL) once the batch is done: nothing
+        outside the loop ever sees the draws (thresholds and noise are read by the compiled step
+        alone), nor keeps the rows (`_row_buffer`)."""
+        (draws, rows), self.draws, self.rows = (self.draws, self.rows), None, None
+        POOL.give(draws, rows)

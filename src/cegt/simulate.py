@@ -288,6 +288,7 @@ STREAM_BLOCK_ROWS = 1 << 18  # rows (vehicle-steps) a sink receives at a time: ~
 # then integers, kind and flags too; "events" feeds the totals and is not a trajectory field).
 FLOAT_FIELDS, INT_FIELDS = fused.FLOAT_FIELDS, fused.INT_FIELDS
 _NARROW = {"kind": np.int8, "in_collision": bool, "changing_lane": bool}
+ROW_FIELDS = fused.ROW_FIELDS
 
 
 def field_dtype(name: str):
@@ -303,10 +304,11 @@ class Recorder:
     """The kept steps' fields (`kept_steps`) in preallocated blocks, and the summaries' totals.
 
     Storage is (slots, fields, runs, vehicles) for floats and for ints; the last slot is scratch
-    for steps that are not kept. The numpy step hands a frame dict to `add`; the compiled step
-    writes straight into the slots of `reserve` and hands its rows to `commit`. With a `sink`,
-    kept steps are handed over in blocks of about `block_rows` rows (vehicle-steps) and dropped,
-    so a long run of many vehicles never holds its whole trajectory.
+    for steps that are not kept. It and the per-step fields every step has (`step_fields`) come
+    from storage.POOL: fresh memory costs page faults. The numpy step hands a frame dict to `add`;
+    the compiled step writes straight into the slots of `reserve` and hands its rows to `commit`.
+    With a `sink`, kept steps are handed over in blocks of about `block_rows` rows (vehicle-steps)
+    and dropped, so a long run of many vehicles never holds its whole trajectory.
     """
 
     field_index = _FLOAT_AT
@@ -325,7 +327,12 @@ class Recorder:
         self.floats = POOL.take((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
         self.ints = POOL.take((self.scratch_slot + 1, len(INT_FIELDS), *shape), np.int64)
         self.held: list[int] = []  # steps in the block, in order
-        self.rows: list[dict[str, np.ndarray]] = []  # per-step fields, blocks of (steps, runs)
+        # The per-step fields every step has (fused.ROW_FIELDS), (steps + 1, runs), filled as the
+        # steps come (no block of them kept, cast or joined), owned as `floats`; `filled` rows.
+        self.step_fields = {name: POOL.take((config.n_steps + 1, shape[0]), _step_dtype(name))
+                            for name in ROW_FIELDS}
+        self.filled = 0
+        self.rows: list[tuple[int, dict[str, np.ndarray]]] = []  # the others: (first row, block)
         self.totals = metrics.Totals(shape, config.metrics.ttc_threshold,
                                      config.metrics.collision_count)
 
@@ -358,12 +365,24 @@ class Recorder:
                rows: dict[str, np.ndarray]) -> None:
         """Steps written to `slots` by the compiled step (which also added them to the totals),
         with their per-step fields `rows`, arrays shaped (steps, runs)."""
-        for name in metrics.ROW_COUNTS:
-            rows[name] = rows[name].astype(np.int64)
+        rows = self._keep_rows(rows)
         self.totals.close_steps(rows, self.floats[slots[-1], _FLOAT_AT["cum_reward"]],
                                 self.ints[slots[-1], _INT_AT["lane_changes"]])
-        self.rows.append(rows)
         self._held(steps.tolist())
+
+    def _keep_rows(self, rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """A block of per-step fields kept: those of every step copied into `step_fields` (the
+        counts cast to integers), the others held as they are; returns the block as kept."""
+        count, first = len(rows["collision_events"]), self.filled
+        kept = {}
+        for name, field in self.step_fields.items():
+            kept[name] = field[first:first + count]
+            np.copyto(kept[name], rows[name], casting="unsafe")
+        others = {name: value for name, value in rows.items() if name not in kept}
+        if others:
+            self.rows.append((first, others))
+        self.filled += count
+        return kept
 
     def add(self, t: int, row: dict[str, np.ndarray], frame: dict[str, np.ndarray],
             events: np.ndarray | None = None) -> None:
@@ -374,14 +393,13 @@ class Recorder:
         for k, name in enumerate(INT_FIELDS[:-1]):
             ints[k] = frame[name]
         ints[-1] = 0 if events is None else events
-        rows = {k: np.asarray(value)[None] for k, value in row.items()}  # a block of one step
+        rows = self._keep_rows({k: np.asarray(value)[None] for k, value in row.items()})
         if t > 0:
             f, i = _FLOAT_AT, _INT_AT
             self.totals.add(floats[f["v"]], floats[f["ttc"]], floats[f["gap"]], ints[i["kind"]],
                             ints[i["events"]], floats[f["cum_reward"]], ints[i["lane_changes"]],
                             rows)
             self.totals.add_causal(floats[f["a_causal"]])
-        self.rows.append(rows)
         self._held([t])
 
     def _held(self, steps: list[int]) -> None:
@@ -406,7 +424,8 @@ class Recorder:
     def result(self, runs: np.ndarray) -> BatchResult:
         """The batch's result. With a sink the storage goes back to the pool now (a sink keeps
         nothing of a block: the next block overwrites it); without, the result's trajectories are
-        views of it, and it goes back when the result's owner calls `BatchResult.release`."""
+        views of it, and it goes back when the result's owner calls `BatchResult.release`, as the
+        storage of its per-step fields always does."""
         if self.sink is not None:
             self._flush()
             POOL.give(self.floats, self.ints)
@@ -414,24 +433,29 @@ class Recorder:
         else:
             trajectories, kept = self._block()
             storage = [self.floats, self.ints]
+        storage += self.step_fields.values()
         self.floats = self.ints = None  # given back, or owned by the result from here on
-        keys = sorted({k for rows in self.rows for k in rows})
-        steps = {k: np.concatenate([_row_field(rows, k, len(runs)) for rows in self.rows])
-                 for k in keys}
         dt = self.config.dynamics.dt
-        return BatchResult(runs=runs, kept_steps=kept, trajectories=trajectories, steps=steps,
-                           run_summary=self.totals.run_summary(dt),
+        return BatchResult(runs=runs, kept_steps=kept, trajectories=trajectories,
+                           steps=self._steps(len(runs)), run_summary=self.totals.run_summary(dt),
                            vehicle_summary=self.totals.vehicle_summary(dt),
                            storage=storage)
 
+    def _steps(self, b: int) -> dict[str, np.ndarray]:
+        """The per-step fields, (steps + 1, runs) each, by name: NaN in the steps of a field
+        not every step has (a driver's diagnostics), where its block had none."""
+        steps = {name: field[:self.filled] for name, field in self.step_fields.items()}
+        for name in {name for _, rows in self.rows for name in rows}:
+            steps[name] = np.full((self.filled, b), np.nan)
+            for first, rows in self.rows:
+                if name in rows:
+                    steps[name][first:first + len(rows[name])] = rows[name]
+        return {name: steps[name] for name in sorted(steps)}
 
-def _row_field(rows: dict[str, np.ndarray], name: str, b: int) -> np.ndarray:
-    """Per-step field `name` of a block of rows, (steps, runs); NaN where the block has none."""
-    if name in metrics.ROW_COUNTS:
-        return np.asarray(rows[name])
-    if name not in rows:
-        return np.full((len(rows["collision_events"]), b), np.nan)
-    return np.asarray(rows[name], dtype=float)
+
+def _step_dtype(name: str):
+    """The dtype of per-step field `name` in the tables: integer counts, else float."""
+    return np.int64 if name in metrics.ROW_COUNTS else np.float64
 
 
 @dataclass(frozen=True)
@@ -448,10 +472,11 @@ class BatchResult:
     storage: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
 
     def release(self) -> None:
-        """Give the recorder storage behind `trajectories` back for the next batch, once every
-        trajectory was copied out (e.g. into tables): the owner of the result calls this, and no
-        one may read these trajectories (nor views of them) afterwards. They are emptied here."""
+        """Give the recorder storage behind `trajectories` and `steps` back for the next batch,
+        once they were copied out (e.g. into tables): the owner of the result calls this, and no
+        one may read them (nor views of them) afterwards. Both are emptied here."""
         self.trajectories.clear()
+        self.steps.clear()
         storage, self.storage[:] = list(self.storage), []
         POOL.give(*storage)
 
