@@ -288,6 +288,7 @@ STREAM_BLOCK_ROWS = 1 << 18  # rows (vehicle-steps) a sink receives at a time: ~
 # then integers, kind and flags too; "events" feeds the totals and is not a trajectory field).
 FLOAT_FIELDS, INT_FIELDS = fused.FLOAT_FIELDS, fused.INT_FIELDS
 _NARROW = {"kind": np.int8, "in_collision": bool, "changing_lane": bool}
+_NARROW_AT = {name: k for k, name in enumerate(_NARROW)}
 ROW_FIELDS = fused.ROW_FIELDS
 
 
@@ -304,9 +305,10 @@ class Recorder:
     """The kept steps' fields (`kept_steps`) in preallocated blocks, and the summaries' totals.
 
     Storage is (slots, fields, runs, vehicles) for floats and for ints; the last slot is scratch
-    for steps that are not kept. It and the per-step fields every step has (`step_fields`) come
-    from storage.POOL: fresh memory costs page faults. The numpy step hands a frame dict to `add`;
-    the compiled step writes straight into the slots of `reserve` and hands its rows to `commit`.
+    for steps that are not kept. It, the narrow casts of the tables (`narrow`) and the per-step
+    fields every step has (`step_fields`) come from storage.POOL: fresh memory costs page faults.
+    The numpy step hands a frame dict to `add`; the compiled step writes straight into the slots
+    of `reserve` and hands its rows to `commit`.
     With a `sink`, kept steps are handed over in blocks of about `block_rows` rows (vehicle-steps)
     and dropped, so a long run of many vehicles never holds its whole trajectory.
     """
@@ -326,6 +328,8 @@ class Recorder:
         # Owned by this recorder, then by its result (storage.POOL: who gives them back, when).
         self.floats = POOL.take((self.scratch_slot + 1, len(FLOAT_FIELDS), *shape))
         self.ints = POOL.take((self.scratch_slot + 1, len(INT_FIELDS), *shape), np.int64)
+        # kind and the flags as the tables hold them (int8, bool), made from `ints` by `_block`
+        self.narrow = POOL.take((self.scratch_slot, len(_NARROW), *shape), np.int8)
         self.held: list[int] = []  # steps in the block, in order
         # The per-step fields every step has (fused.ROW_FIELDS), (steps + 1, runs), filled as the
         # steps come (no block of them kept, cast or joined), owned as `floats`; `filled` rows.
@@ -411,8 +415,12 @@ class Recorder:
     def _block(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         k = len(self.held)
         block = {name: self.floats[:k, j] for j, name in enumerate(FLOAT_FIELDS)}
-        block.update({name: self.ints[:k, j].astype(field_dtype(name), copy=False)
-                      for j, name in enumerate(INT_FIELDS[:-1])})
+        for j, name in enumerate(INT_FIELDS[:-1]):
+            if name in _NARROW:  # cast into the pooled `narrow` (no fresh memory: page faults)
+                block[name] = self.narrow[:k, _NARROW_AT[name]].view(_NARROW[name])
+                np.copyto(block[name], self.ints[:k, j], casting="unsafe")
+            else:
+                block[name] = self.ints[:k, j]  # int64 as stored
         steps = np.asarray(self.held, dtype=np.int64)
         self.held = []
         return complete_block(self.config, block), steps
@@ -428,13 +436,13 @@ class Recorder:
         storage of its per-step fields always does."""
         if self.sink is not None:
             self._flush()
-            POOL.give(self.floats, self.ints)
+            POOL.give(self.floats, self.ints, self.narrow)
             trajectories, kept, storage = {}, np.zeros(0, dtype=np.int64), []
         else:
             trajectories, kept = self._block()
-            storage = [self.floats, self.ints]
+            storage = [self.floats, self.ints, self.narrow]
         storage += self.step_fields.values()
-        self.floats = self.ints = None  # given back, or owned by the result from here on
+        self.floats = self.ints = self.narrow = None  # given back, or the result's from here on
         dt = self.config.dynamics.dt
         return BatchResult(runs=runs, kept_steps=kept, trajectories=trajectories,
                            steps=self._steps(len(runs)), run_summary=self.totals.run_summary(dt),
