@@ -96,6 +96,8 @@ def steering_angle(vx, ax, vy, ay, wheelbase: float):
     """
     vx, ax, vy, ay = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (vx, ax, vy, ay)))
     out = np.zeros(vx.shape)
+    if not (vy.any() or ay.any()):  # nobody changes lanes (one pass each, no mask)
+        return out
     turning = (vy != 0) | (ay != 0)
     vx, ax, vy, ay = vx[turning], ax[turning], vy[turning], ay[turning]
     speed2 = vx * vx + vy * vy
