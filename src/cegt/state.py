@@ -12,7 +12,7 @@ import numpy as np
 
 from .causal import Moments
 from .config import Config
-from .random import Purpose, normal, uniform
+from .random import Draws, Purpose
 
 
 @dataclass(frozen=True)
@@ -49,11 +49,9 @@ def _placement(config: Config, seed: int, runs: np.ndarray):
     """Initial lanes, positions and speeds of every vehicle, AV 1 front-most."""
     veh, road = config.vehicles, config.road
     b, n = len(runs), veh.n_vehicles
-    run, vehicle = runs[:, None], np.arange(n)[None, :]
-    speed = veh.speed_low + (veh.speed_high - veh.speed_low) * uniform(
-        seed, run, 0, vehicle, Purpose.INIT_SPEED)
-    gap = veh.gap_low + (veh.gap_high - veh.gap_low) * uniform(seed, run, 0, vehicle,
-                                                                 Purpose.INIT_GAP)
+    draws = Draws(seed, runs, n, 0)  # at step 0: the compiled grids where they serve
+    speed = veh.speed_low + (veh.speed_high - veh.speed_low) * draws.uniform(Purpose.INIT_SPEED)
+    gap = veh.gap_low + (veh.gap_high - veh.gap_low) * draws.uniform(Purpose.INIT_GAP)
     if veh.placement == "density" and road.periodic:
         lanes = np.broadcast_to(np.arange(n) % road.n_lanes, (b, n))
         gap = _close_ring(gap, lanes, road.n_lanes, road.length, veh.length)
@@ -159,4 +157,5 @@ def _close_lane(config: Config, lanes, x, v, desired):
 def run_style(config: Config, seed: int, runs: np.ndarray) -> np.ndarray:
     """(runs,) relative error of the follower style Stackelberg's leaders predict, one draw per
     run at step 0: sd `stackelberg.style_error` (docs/baselines.md)."""
-    return config.stackelberg.style_error * normal(seed, runs, 0, 0, Purpose.STYLE_ERROR)
+    style = Draws(seed, runs, 1, 0).normal(Purpose.STYLE_ERROR)[:, 0]  # vehicle 0's draw
+    return config.stackelberg.style_error * style
