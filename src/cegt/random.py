@@ -184,9 +184,35 @@ def stream_head(seed: int, purpose: int) -> np.uint64:
         return _mix(np.uint64(seed) ^ (np.uint64(purpose) << np.uint64(48)))
 
 
+def _grid_keys(head, runs, steps, n, keys):
+    """The hash key of every draw of the (steps, runs, vehicles) grid, its run's stream
+    (_run_stream) ^ vehicle, into `keys` (flat). The part of a run's chain that does not change
+    with the step, mix(head ^ run), is made once, and the streams of a step in a loop of their
+    own, which the compiler vectorises (one chained scalar hash per stream cost 3% of the normal
+    grid)."""
+    inner = np.empty(runs.size, dtype=np.uint64)
+    for b in range(runs.size):
+        inner[b] = _mix_compiled(head ^ np.uint64(runs[b]))
+    streams = np.empty(runs.size, dtype=np.uint64)
+    m = 0
+    for t in range(steps.size):
+        step = np.uint64(steps[t])
+        for b in range(runs.size):
+            streams[b] = _mix_compiled(inner[b] ^ step)
+        for b in range(runs.size):
+            stream = streams[b]
+            for i in range(n):
+                keys[m] = stream ^ np.uint64(i)
+                m += 1
+
+
+_grid_keys_compiled = jit(_grid_keys, inline="always")
+
+
 def _uniform_grid(head, runs, steps, n, draw, out):
     """`uniform` on the (steps, runs, vehicles) grid `out`: the same hash chain from `head`
-    (stream_head)."""
+    (stream_head). One loop nest (its vehicles' loop vectorised): written as a flat pass over
+    hash keys (_grid_keys), as the normal grid is, the keys' pass costs more than it saves."""
     for t in range(steps.size):
         for b in range(runs.size):
             stream = _run_stream(head, runs[b], steps[t])
@@ -222,16 +248,10 @@ _cos_2pi = jit(cos_2pi, inline="always")
 
 def _normal_grid(head, runs, steps, n, out):
     """`normal` on the (steps, runs, vehicles) grid `out`, from `head` (stream_head).
-    Two passes over one array: each draw's hash key (its run's stream and vehicle, as bits), then
-    the uniforms and Box-Muller of every key in one branch-free loop that the compiler vectorises."""
+    Two passes over one array: each draw's hash key (_grid_keys), then the uniforms and
+    Box-Muller of every key in one branch-free loop that the compiler vectorises."""
     keys = out.reshape(-1).view(np.uint64)
-    m = 0
-    for t in range(steps.size):
-        for b in range(runs.size):
-            stream = _run_stream(head, runs[b], steps[t])
-            for i in range(n):
-                keys[m] = stream ^ np.uint64(i)
-                m += 1
+    _grid_keys_compiled(head, runs, steps, n, keys)
     for k in range(keys.size):  # in place, so the loop reads and writes one array
         z = _mix_compiled(keys[k])
         u1, u2 = _draw_of(z, 0), _draw_of(z, 1)
