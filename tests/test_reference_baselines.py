@@ -77,6 +77,12 @@ def _f(lo, hi):
     return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
 
 
+# R_efficiency's base: 0, or far from it. A base within rounding of 0 (Hypothesis likes 1e-12)
+# makes the trials' scores differ by a few ulps of the other terms, where the reference and the
+# engine, which add the same terms in different orders, may each pick another first maximum.
+_efficiency_base = st.one_of(st.just(0.0), _f(0.01, 20))
+
+
 @st.composite
 def situations(draw):
     """(config, observation) of 1-3 runs of 1-6 vehicles on 1-3 lanes, open road or ring.
@@ -92,7 +98,7 @@ def situations(draw):
         dynamics=dict(v_min=draw(st.sampled_from([0.0, 0.0, 2.0])), v_max=draw(_f(10.0, 35.0))),
         evolution=dict(trial_range=draw(st.sampled_from([0.0, 0.5, 2.0])),
                        trial_step=draw(st.sampled_from([0.1, 0.25]))),
-        rewards=dict(safety_base=draw(_f(-200, 0)), efficiency_base=draw(_f(0, 20)),
+        rewards=dict(safety_base=draw(_f(-200, 0)), efficiency_base=draw(_efficiency_base),
                      collision_penalty=draw(_f(-300, 0)), safety_horizon=draw(_f(0.05, 2.0))),
         collision=dict(d_safe=draw(_f(3, 9))),
         idm=dict(desired_speed=draw(_f(5, 35)), time_headway=draw(_f(0.5, 2.5)),
