@@ -118,8 +118,72 @@ def _fold_column_py(gap_row, eff_row, ft, j, top, best):
 _fold_column = kernels._jit(_fold_column_py, _nrt=False, inline="always")
 
 
+def _fold_four_py(g0, e0, f0, j0, g1, e1, f1, j1, g2, e2, f2, j2, g3, e3, f3, j3, top, best):
+    """`_fold_column` of four follower trials j0 < j1 < j2 < j3 (speeds f0..f3, their tables
+    g0..g3, e0..e3) in one pass: each leader trial's running maximum stays in registers through
+    the four, folded in that order, so the pass loads and stores `top` and `best` once (the
+    column-at-a-time fold was bound by those loads and stores). max(t, x) is the select "x if
+    x > t else t" (numba's max), the strict rule of `_fold_column`, branch-free.
+    """
+    for p in range(top.size):
+        t = top[p]
+        b = best[p]
+        x = g0[p] + f0 * e0[p]
+        b = b + (j0 - b) * (x > t)
+        t = max(t, x)
+        x = g1[p] + f1 * e1[p]
+        b = b + (j1 - b) * (x > t)
+        t = max(t, x)
+        x = g2[p] + f2 * e2[p]
+        b = b + (j2 - b) * (x > t)
+        t = max(t, x)
+        x = g3[p] + f3 * e3[p]
+        b = b + (j3 - b) * (x > t)
+        t = max(t, x)
+        top[p] = t
+        best[p] = b
+
+
+_fold_four = kernels._jit(_fold_four_py, _nrt=False, inline="always")
+
+
+def _lattice_py(total, f_gap, v_i, v_f, n, w_s, w_e, shifts, c, t_gap, t_eff):
+    """The follower's lattice tables (`_reactions`) in one branch-free loop, which the compiler
+    vectorises: t_gap[m] = w_s R_safety + P_c at the gap after shift m, t_eff[m] = w_e R_eff per
+    m/s of own speed at the mean speed (total + shifts[m]) / n. Returns whether some mean speed
+    is <= 0 (then the lattice form does not apply). Inlined where called, so that called with n
+    the constant 4 (the paper's cases) the division by n is the exact multiplication by 0.25 the
+    compiler makes only of a constant (as kernels._best_trial)."""
+    stalled = False  # `|`, not `or`: no branch a shift
+    for m in range(shifts.size):
+        v_avg = (total + shifts[m]) / n
+        stalled = stalled | (v_avg <= 0)
+        d = predicted_gap_at(f_gap, v_i + shifts[m], v_f, c.horizon)
+        t_gap[m] = w_s * safety_at(d, c.safety_base) + (
+            c.penalty if contact_at(d, c.d_safe, c.length) else 0.0)
+        t_eff[m] = w_e * efficiency_at(1.0, v_avg, c.efficiency_base)
+    return stalled
+
+
+_lattice = kernels._jit(_lattice_py, _nrt=False, inline="always")
+
+
+def _leader_payoffs_py(trials, feasible, i, gap_i, ahead, rest, follow, n, c, out):
+    """out[a] = the leader i's true payoff of trial a against its follower's reaction speed
+    follow[a] (`nash._payoff`, mean speed ((rest + a) + follow[a]) / n; -inf if infeasible),
+    branch-free so that it vectorises; inlined, n = 4 a constant where the caller makes it one
+    (`_lattice`)."""
+    for a in range(out.size):
+        t = trials[i, a]
+        out[a] = _payoff(gap_i, ahead, t, ((rest + t) + follow[a]) / n, 1.0, 1.0, c) \
+            if feasible[i, a] else -np.inf
+
+
+_leader_payoffs = kernels._jit(_leader_payoffs_py, _nrt=False, inline="always")
+
+
 def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shifts,
-                  k, k_max, rank, direct, c, t_gap, t_eff, u, scratch, reaction):
+                  k, k_max, rank, direct, c, t_gap, t_eff, u, scratch, cols, reaction):
     """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
 
     U_f(a, c) = w_s R_safety(d) + P_c(d) + w_e R_eff(c / v_avg), d = gap_f + (a - c) h, v_avg =
@@ -129,18 +193,18 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     order and every leader trial's running maximum is independent of the others'. Otherwise (f
     follows another vehicle, whose current speed it then reacts to, or some mean speed is 0)
     `_payoff` cell by cell (`direct`, also forced by the caller). -inf for the follower's
-    infeasible trials; v is the run's current speeds; u and scratch hold K.
+    infeasible trials; v is the run's current speeds; u, scratch and cols hold K.
     """
     size = trials.shape[1]
     v_i, v_f = trials[i, 0], trials[f, 0]  # index 0 is offset 0: the current speeds
     f_gap = gap[f]
     follows_me = leader[f] == i
     total = (rest + v_i) + v_f
-    stalled = False  # some mean speed on the lattice <= 0 (`|`, not `or`: no branch a shift)
-    for m in range(shifts.size):
-        v_avg = (total + shifts[m]) / n
-        t_eff[m] = v_avg
-        stalled = stalled | (v_avg <= 0)
+    # The lattice tables (the direct form does not read them); n = 4 a constant (`_lattice`).
+    if n == 4.0:
+        stalled = _lattice(total, f_gap, v_i, v_f, 4.0, w_s, w_e, shifts, c, t_gap, t_eff)
+    else:
+        stalled = _lattice(total, f_gap, v_i, v_f, n, w_s, w_e, shifts, c, t_gap, t_eff)
     direct = direct or stalled or not follows_me
     if direct:
         for a in range(size):
@@ -152,26 +216,37 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
                 u[j] = score if feasible[f, j] else -np.inf
             reaction[a] = _argmax(u, size)
         return
-    for m in range(shifts.size):
-        d = predicted_gap_at(f_gap, v_i + shifts[m], v_f, c.horizon)
-        t_gap[m] = w_s * safety_at(d, c.safety_base) + (
-            c.penalty if contact_at(d, c.d_safe, c.length) else 0.0)
-        t_eff[m] = w_e * efficiency_at(1.0, t_eff[m], c.efficiency_base)  # per m/s of own speed
     # Leader trials a by increasing k (position p = k_a + k_max), follower trials c in grid order
     # (j, at q = k[j] + k_max): T_gap[k_a - k_c + 2 k_max] = t_gap[p - q + 2 k_max] and
     # T_eff[k_a + k_c + 2 k_max] = t_eff[p + q], so for one c the cells of every a are read in
     # order, and each a keeps its running maximum (`top`) in its own lane. The c come in grid
     # order, so only a strictly greater value replaces the maximum: the first maximum in grid
-    # order, numpy's argmax (a branch-free select, which the compiler vectorises over p).
+    # order, numpy's argmax (a branch-free select, which the compiler vectorises over p). The
+    # feasible c (-inf never wins; all -inf: argmax 0, which `best` holds) are folded four at a
+    # time (`_fold_four`), in grid order.
     top, best = u[:size], scratch[:size]
     top[:] = -np.inf
     best[:] = 0
+    count = 0
     for j in range(size):
-        if not feasible[f, j]:
-            continue  # -inf never wins (all -inf: argmax 0, which `best` holds)
+        cols[count] = j
+        count += feasible[f, j]
+    g = 0
+    while g + 3 < count:
+        j0, j1, j2, j3 = cols[g], cols[g + 1], cols[g + 2], cols[g + 3]
+        q0, q1, q2, q3 = k[j0] + k_max, k[j1] + k_max, k[j2] + k_max, k[j3] + k_max
+        a0, a1, a2, a3 = k_max - k[j0], k_max - k[j1], k_max - k[j2], k_max - k[j3]  # 2k_max - q
+        _fold_four(t_gap[a0:a0 + size], t_eff[q0:q0 + size], trials[f, j0], j0,
+                   t_gap[a1:a1 + size], t_eff[q1:q1 + size], trials[f, j1], j1,
+                   t_gap[a2:a2 + size], t_eff[q2:q2 + size], trials[f, j2], j2,
+                   t_gap[a3:a3 + size], t_eff[q3:q3 + size], trials[f, j3], j3, top, best)
+        g += 4
+    while g < count:
+        j = cols[g]
         q = k[j] + k_max
         at_gap = 2 * k_max - q  # t_gap[p + at_gap] = T_gap of (trial at p, trial j)
         _fold_column(t_gap[at_gap:at_gap + size], t_eff[q:q + size], trials[f, j], j, top, best)
+        g += 1
     for p in range(size):
         reaction[rank[p]] = best[p]
 
@@ -212,12 +287,14 @@ def constants(config: Config, direct: bool = False) -> StackelbergConstants:
 def _scratch_py(n, size, n_shifts):
     """The working arrays of `decide_run` for runs of n vehicles, `size` trials and `n_shifts`
     lattice shifts: make them once (per batch, or per block of steps) and hand them to every
-    call. After a call, work[9:13] hold the run's pair games (see `decide_run`)."""
+    call. After a call, work[9:13] hold the run's pair games (see `decide_run`); work[13] is
+    the follower trials `_reactions` folds."""
     stack, values = kernels.pairwise_scratch()
     return (np.empty((n, size)), np.empty((n, size), dtype=np.bool_), np.empty(n_shifts),
             np.empty(n_shifts), np.empty(size), np.empty(size, dtype=np.int64),
             np.empty(n, dtype=np.bool_), stack, values,
-            np.empty(n), np.empty(n), np.empty((n, size)), np.empty((n, size), dtype=np.int64))
+            np.empty(n), np.empty(n), np.empty((n, size)), np.empty((n, size), dtype=np.int64),
+            np.empty(size, dtype=np.int64))
 
 
 scratch = kernels._jit(_scratch_py)
@@ -256,7 +333,7 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
     pairs solved.
     """
     (trials, feasible, t_gap, t_eff, u, best, solve, stack, values, leader_speed, predicted,
-     u_leader, reaction) = work
+     u_leader, reaction, cols) = work
     n = v.size
     size = k.offsets.size
     nf = float(n)
@@ -284,13 +361,16 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
             continue
         rest = (total - v[i]) - v[f]  # everyone but the pair, at current speeds
         _reactions(trials, feasible, i, f, rest, nf, w_s, 1.0, gap, leader, v, k.shifts,
-                   k.grid_k, k.k_max, k.rank, k.direct, c, t_gap, t_eff, u, best, reaction[i])
-        # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed.
+                   k.grid_k, k.k_max, k.rank, k.direct, c, t_gap, t_eff, u, best, cols, reaction[i])
+        # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed. The
+        # reactions' speeds are gathered first (into u), so that the payoffs vectorise.
         ahead = v[leader[i]] if leader[i] >= 0 else 0.0
         for a in range(size):
-            t = trials[i, a]
-            u_leader[i, a] = _payoff(gap[i], ahead, t, ((rest + t) + trials[
-                f, reaction[i, a]]) / nf, 1.0, 1.0, c) if feasible[i, a] else -np.inf
+            u[a] = trials[f, reaction[i, a]]
+        if n == 4:
+            _leader_payoffs(trials, feasible, i, gap[i], ahead, rest, u, 4.0, c, u_leader[i])
+        else:
+            _leader_payoffs(trials, feasible, i, gap[i], ahead, rest, u, nf, c, u_leader[i])
         top = _argmax(u_leader[i], size)  # ties to the trial closest to its own speed
         leader_speed[i] = trials[i, top]
         predicted[i] = trials[f, reaction[i, top]]
