@@ -44,7 +44,6 @@ from ..rewards import contact_at, efficiency_at, predicted_gap_at, safety_at
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 from .nash import (
     PayoffConstants,
-    _argmax,
     _fill_grid,
     _payoff,
     batch_arrays,
@@ -147,6 +146,54 @@ def _fold_four_py(g0, e0, f0, j0, g1, e1, f1, j1, g2, e2, f2, j2, g3, e3, f3, j3
 _fold_four = kernels._jit(_fold_four_py, _nrt=False, inline="always")
 
 
+def _beats_py(m, b, m2, b2):
+    """Whether the running argmax (m2, b2) goes before (m, b) in numpy's argmax order: a NaN
+    before any number (the first NaN wins), then the greater value, then the lower index."""
+    if m2 != m2:
+        return m != m and b2 < b or m == m
+    return m == m and (m2 > m or (m2 == m and b2 < b))
+
+
+_beats = kernels._jit(_beats_py, _nrt=False, inline="always")
+
+
+def _argmax_py(u, size):
+    """numpy's argmax of u[:size] (nash._argmax: the first maximum, or the first NaN), as four
+    interleaved searches (trials 1, 5, 9, ...; 2, 6, ...; ...) each keeping its own first
+    maximum or first NaN, then the first of the four in numpy's order (`_beats`): a quarter of
+    the one search's chain of dependent compares (as kernels._first_best)."""
+    m0, b0 = u[0], 0
+    m1, m2, m3 = -np.inf, -np.inf, -np.inf
+    b1, b2, b3 = size, size, size
+    k = 1
+    while k + 3 < size:
+        x0, x1, x2, x3 = u[k], u[k + 1], u[k + 2], u[k + 3]
+        c0 = x0 > m0 or (x0 != x0 and m0 == m0)
+        c1 = x1 > m1 or (x1 != x1 and m1 == m1)
+        c2 = x2 > m2 or (x2 != x2 and m2 == m2)
+        c3 = x3 > m3 or (x3 != x3 and m3 == m3)
+        m0, b0 = (x0 if c0 else m0), (k if c0 else b0)
+        m1, b1 = (x1 if c1 else m1), (k + 1 if c1 else b1)
+        m2, b2 = (x2 if c2 else m2), (k + 2 if c2 else b2)
+        m3, b3 = (x3 if c3 else m3), (k + 3 if c3 else b3)
+        k += 4
+    while k < size:
+        x0 = u[k]
+        c0 = x0 > m0 or (x0 != x0 and m0 == m0)
+        m0, b0 = (x0 if c0 else m0), (k if c0 else b0)
+        k += 1
+    if _beats(m0, b0, m1, b1):
+        m0, b0 = m1, b1
+    if _beats(m2, b2, m3, b3):
+        m2, b2 = m3, b3
+    if _beats(m0, b0, m2, b2):
+        b0 = b2
+    return b0
+
+
+_argmax = kernels._jit(_argmax_py, _nrt=False, inline="always")
+
+
 def _lattice_py(total, f_gap, v_i, v_f, n, w_s, w_e, shifts, c, t_gap, t_eff):
     """The follower's lattice tables (`_reactions`) in one branch-free loop, which the compiler
     vectorises: t_gap[m] = w_s R_safety + P_c at the gap after shift m, t_eff[m] = w_e R_eff per
@@ -224,7 +271,11 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     # order, numpy's argmax (a branch-free select, which the compiler vectorises over p). The
     # feasible c (-inf never wins; all -inf: argmax 0, which `best` holds) are folded four at a
     # time (`_fold_four`), in grid order.
-    top, best = u[:size], scratch[:size]
+    # The folds run over `width` = size rounded up to a multiple of 4 leader trials (vector
+    # lanes): no scalar remainder a pass; the lanes past size read the tables' zero padding
+    # (`scratch`) and are never read back.
+    width = 4 * ((size + 3) // 4)
+    top, best = u[:width], scratch[:width]
     top[:] = -np.inf
     best[:] = 0
     count = 0
@@ -236,16 +287,17 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
         j0, j1, j2, j3 = cols[g], cols[g + 1], cols[g + 2], cols[g + 3]
         q0, q1, q2, q3 = k[j0] + k_max, k[j1] + k_max, k[j2] + k_max, k[j3] + k_max
         a0, a1, a2, a3 = k_max - k[j0], k_max - k[j1], k_max - k[j2], k_max - k[j3]  # 2k_max - q
-        _fold_four(t_gap[a0:a0 + size], t_eff[q0:q0 + size], trials[f, j0], j0,
-                   t_gap[a1:a1 + size], t_eff[q1:q1 + size], trials[f, j1], j1,
-                   t_gap[a2:a2 + size], t_eff[q2:q2 + size], trials[f, j2], j2,
-                   t_gap[a3:a3 + size], t_eff[q3:q3 + size], trials[f, j3], j3, top, best)
+        _fold_four(t_gap[a0:a0 + width], t_eff[q0:q0 + width], trials[f, j0], j0,
+                   t_gap[a1:a1 + width], t_eff[q1:q1 + width], trials[f, j1], j1,
+                   t_gap[a2:a2 + width], t_eff[q2:q2 + width], trials[f, j2], j2,
+                   t_gap[a3:a3 + width], t_eff[q3:q3 + width], trials[f, j3], j3, top, best)
         g += 4
     while g < count:
         j = cols[g]
         q = k[j] + k_max
         at_gap = 2 * k_max - q  # t_gap[p + at_gap] = T_gap of (trial at p, trial j)
-        _fold_column(t_gap[at_gap:at_gap + size], t_eff[q:q + size], trials[f, j], j, top, best)
+        _fold_column(t_gap[at_gap:at_gap + width], t_eff[q:q + width], trials[f, j], j, top,
+                     best)
         g += 1
     for p in range(size):
         reaction[rank[p]] = best[p]
@@ -288,10 +340,11 @@ def _scratch_py(n, size, n_shifts):
     """The working arrays of `decide_run` for runs of n vehicles, `size` trials and `n_shifts`
     lattice shifts: make them once (per batch, or per block of steps) and hand them to every
     call. After a call, work[9:13] hold the run's pair games (see `decide_run`); work[13] is
-    the follower trials `_reactions` folds."""
+    the follower trials `_reactions` folds. The lattice tables and the folds' running maxima
+    are padded by 3 (zeros) for folds over whole vectors (`_reactions`)."""
     stack, values = kernels.pairwise_scratch()
-    return (np.empty((n, size)), np.empty((n, size), dtype=np.bool_), np.empty(n_shifts),
-            np.empty(n_shifts), np.empty(size), np.empty(size, dtype=np.int64),
+    return (np.empty((n, size)), np.empty((n, size), dtype=np.bool_), np.zeros(n_shifts + 3),
+            np.zeros(n_shifts + 3), np.empty(size + 3), np.empty(size + 3, dtype=np.int64),
             np.empty(n, dtype=np.bool_), stack, values,
             np.empty(n), np.empty(n), np.empty((n, size)), np.empty((n, size), dtype=np.int64),
             np.empty(size, dtype=np.int64))
