@@ -194,21 +194,45 @@ def _argmax_py(u, size):
 _argmax = kernels._jit(_argmax_py, _nrt=False, inline="always")
 
 
-def _lattice_py(total, f_gap, v_i, v_f, n, w_s, w_e, shifts, c, t_gap, t_eff):
-    """The follower's lattice tables (`_reactions`) in one branch-free loop, which the compiler
-    vectorises: t_gap[m] = w_s R_safety + P_c at the gap after shift m, t_eff[m] = w_e R_eff per
-    m/s of own speed at the mean speed (total + shifts[m]) / n. Returns whether some mean speed
-    is <= 0 (then the lattice form does not apply). Inlined where called, so that called with n
-    the constant 4 (the paper's cases) the division by n is the exact multiplication by 0.25 the
-    compiler makes only of a constant (as kernels._best_trial)."""
+def _safety_table_py(f_gap, v_i, v_f, w_s, shifts, c, t_gap):
+    """The follower's lattice table of gaps (`_reactions`): t_gap[m] = w_s R_safety + P_c at
+    the gap after shift m, in a branch-free loop, which the compiler vectorises."""
+    for m in range(shifts.size):
+        d = predicted_gap_at(f_gap, v_i + shifts[m], v_f, c.horizon)
+        t_gap[m] = w_s * safety_at(d, c.safety_base) + (
+            c.penalty if contact_at(d, c.d_safe, c.length) else 0.0)
+
+
+_safety_table = kernels._jit(_safety_table_py, _nrt=False, inline="always")
+
+
+def _efficiency_table_py(total, n, w_e, shifts, c, t_eff):
+    """The follower's lattice table of mean speeds (`_reactions`): t_eff[m] = w_e R_eff per m/s
+    of own speed at the mean speed (total + shifts[m]) / n, branch-free (vectorised). Returns
+    whether some mean speed is <= 0 (then the lattice form does not apply). Inlined where
+    called, so that called with n the constant 4 (the paper's cases) the division by n is the
+    exact multiplication by 0.25 the compiler makes only of a constant (as kernels._best_trial)."""
     stalled = False  # `|`, not `or`: no branch a shift
     for m in range(shifts.size):
         v_avg = (total + shifts[m]) / n
         stalled = stalled | (v_avg <= 0)
-        d = predicted_gap_at(f_gap, v_i + shifts[m], v_f, c.horizon)
-        t_gap[m] = w_s * safety_at(d, c.safety_base) + (
-            c.penalty if contact_at(d, c.d_safe, c.length) else 0.0)
         t_eff[m] = w_e * efficiency_at(1.0, v_avg, c.efficiency_base)
+    return stalled
+
+
+_efficiency_table = kernels._jit(_efficiency_table_py, _nrt=False, inline="always")
+
+
+def _lattice_py(total, f_gap, v_i, v_f, n, w_s, w_e, shifts, c, t_gap, t_eff, memo):
+    """The follower's lattice tables (`_safety_table`, `_efficiency_table`); returns whether
+    the lattice form does not apply (some mean speed <= 0). t_eff depends only on the pair's
+    total speed (and w_e): it is kept from the run's previous pair when those are the same
+    (memo = [total, w_e, stalled] of the table in t_eff; NaN: none)."""
+    _safety_table(f_gap, v_i, v_f, w_s, shifts, c, t_gap)
+    if total == memo[0] and w_e == memo[1]:
+        return memo[2] != 0.0
+    stalled = _efficiency_table(total, n, w_e, shifts, c, t_eff)
+    memo[0], memo[1], memo[2] = total, w_e, 1.0 if stalled else 0.0
     return stalled
 
 
@@ -229,8 +253,20 @@ def _leader_payoffs_py(trials, feasible, i, gap_i, ahead, rest, follow, n, c, ou
 _leader_payoffs = kernels._jit(_leader_payoffs_py, _nrt=False, inline="always")
 
 
+def _response_payoffs_py(trials, feasible, i, gap_i, ahead, others, n, c, out):
+    """out[j] = vehicle i's true payoff of trial j with everyone else at `others` (the sum of
+    their speeds; mean speed (others + j) / n; -inf if infeasible), as `_leader_payoffs`."""
+    for j in range(out.size):
+        t = trials[i, j]
+        out[j] = _payoff(gap_i, ahead, t, (others + t) / n, 1.0, 1.0, c) \
+            if feasible[i, j] else -np.inf
+
+
+_response_payoffs = kernels._jit(_response_payoffs_py, _nrt=False, inline="always")
+
+
 def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shifts,
-                  k, k_max, rank, direct, c, t_gap, t_eff, u, scratch, cols, reaction):
+                  k, k_max, rank, direct, c, t_gap, t_eff, memo, u, scratch, cols, reaction):
     """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
 
     U_f(a, c) = w_s R_safety(d) + P_c(d) + w_e R_eff(c / v_avg), d = gap_f + (a - c) h, v_avg =
@@ -240,7 +276,8 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     order and every leader trial's running maximum is independent of the others'. Otherwise (f
     follows another vehicle, whose current speed it then reacts to, or some mean speed is 0)
     `_payoff` cell by cell (`direct`, also forced by the caller). -inf for the follower's
-    infeasible trials; v is the run's current speeds; u, scratch and cols hold K.
+    infeasible trials; v is the run's current speeds; u, scratch and cols hold K (+3), memo the
+    lattice's (`_lattice`).
     """
     size = trials.shape[1]
     v_i, v_f = trials[i, 0], trials[f, 0]  # index 0 is offset 0: the current speeds
@@ -249,9 +286,9 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     total = (rest + v_i) + v_f
     # The lattice tables (the direct form does not read them); n = 4 a constant (`_lattice`).
     if n == 4.0:
-        stalled = _lattice(total, f_gap, v_i, v_f, 4.0, w_s, w_e, shifts, c, t_gap, t_eff)
+        stalled = _lattice(total, f_gap, v_i, v_f, 4.0, w_s, w_e, shifts, c, t_gap, t_eff, memo)
     else:
-        stalled = _lattice(total, f_gap, v_i, v_f, n, w_s, w_e, shifts, c, t_gap, t_eff)
+        stalled = _lattice(total, f_gap, v_i, v_f, n, w_s, w_e, shifts, c, t_gap, t_eff, memo)
     direct = direct or stalled or not follows_me
     if direct:
         for a in range(size):
@@ -303,7 +340,7 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
         reaction[rank[p]] = best[p]
 
 
-_reactions = kernels._jit(_reactions_py, _nrt=False)
+_reactions = kernels._jit(_reactions_py, _nrt=False, inline="always")  # a call of 24 arguments
 
 
 LEADER, FOLLOWER = int(DecisionKind.LEADER), int(DecisionKind.FOLLOWER)
@@ -340,14 +377,14 @@ def _scratch_py(n, size, n_shifts):
     """The working arrays of `decide_run` for runs of n vehicles, `size` trials and `n_shifts`
     lattice shifts: make them once (per batch, or per block of steps) and hand them to every
     call. After a call, work[9:13] hold the run's pair games (see `decide_run`); work[13] is
-    the follower trials `_reactions` folds. The lattice tables and the folds' running maxima
+    the follower trials `_reactions` folds, work[14] its `_lattice` memo. The lattice tables and the folds' running maxima
     are padded by 3 (zeros) for folds over whole vectors (`_reactions`)."""
     stack, values = kernels.pairwise_scratch()
     return (np.empty((n, size)), np.empty((n, size), dtype=np.bool_), np.zeros(n_shifts + 3),
             np.zeros(n_shifts + 3), np.empty(size + 3), np.empty(size + 3, dtype=np.int64),
             np.empty(n, dtype=np.bool_), stack, values,
             np.empty(n), np.empty(n), np.empty((n, size)), np.empty((n, size), dtype=np.int64),
-            np.empty(size, dtype=np.int64))
+            np.empty(size, dtype=np.int64), np.empty(3))
 
 
 scratch = kernels._jit(_scratch_py)
@@ -386,13 +423,14 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
     pairs solved.
     """
     (trials, feasible, t_gap, t_eff, u, best, solve, stack, values, leader_speed, predicted,
-     u_leader, reaction, cols) = work
+     u_leader, reaction, cols, memo) = work
     n = v.size
     size = k.offsets.size
     nf = float(n)
     c = k.payoff
     w_s = _assumed_weight(style)
     diag[0] = w_s
+    memo[0] = np.nan  # no lattice table kept from another run
     rear = False  # a driven vehicle without a follower: every pair is needed
     for i in range(n):
         rear = rear or (drives[i] and follower[i] < 0)
@@ -414,7 +452,8 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
             continue
         rest = (total - v[i]) - v[f]  # everyone but the pair, at current speeds
         _reactions(trials, feasible, i, f, rest, nf, w_s, 1.0, gap, leader, v, k.shifts,
-                   k.grid_k, k.k_max, k.rank, k.direct, c, t_gap, t_eff, u, best, cols, reaction[i])
+                   k.grid_k, k.k_max, k.rank, k.direct, c, t_gap, t_eff, memo, u, best, cols,
+                   reaction[i])
         # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed. The
         # reactions' speeds are gathered first (into u), so that the payoffs vectorise.
         ahead = v[leader[i]] if leader[i] >= 0 else 0.0
@@ -440,10 +479,10 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
             continue
         ahead = planned[leader[i]] if leader[i] >= 0 else 0.0
         others = total - planned[i]
-        for j in range(size):
-            t = trials[i, j]
-            u[j] = _payoff(gap[i], ahead, t, (others + t) / nf, 1.0, 1.0, c) \
-                if feasible[i, j] else -np.inf
+        if n == 4:
+            _response_payoffs(trials, feasible, i, gap[i], ahead, others, 4.0, c, u[:size])
+        else:
+            _response_payoffs(trials, feasible, i, gap[i], ahead, others, nf, c, u[:size])
         target_speed[i] = trials[i, _argmax(u, size)]
         kind[i] = FOLLOWER
 
