@@ -803,7 +803,7 @@ def _evolutionary_py(P, w, k, sole, head, runs, clock, causal_noise, threshold,
         if imitating:
             _vicinity(k.s[b], k.by_s[b], w.reward[b], P.vicinity, P.period, k.imitates[b],
                       k.best_j[b])
-        v_sum = _leaf_sum(v, 0, n) if n <= 128 else _pairwise_sum(v, 0, n, k.stack, k.values)
+        v_sum = _row_sum(v, 0, n, k.stack, k.values)
         for i in range(n):
             imitates = k.imitates[b, i]
             j = k.best_j[b, i] if imitates else i
