@@ -146,6 +146,50 @@ def _fold_four_py(g0, e0, f0, j0, g1, e1, f1, j1, g2, e2, f2, j2, g3, e3, f3, j3
 _fold_four = kernels._jit(_fold_four_py, _nrt=False, inline="always")
 
 
+def _fold_pairs_py(t_gap, t_eff, gap_neg, gap_pos, eff_neg, eff_pos, f0, f1, f2, f3, f4, f5,
+                   f6, f7, j, width, top, best):
+    """`_fold_four` of the eight follower trials j, ..., j + 7 of k = -m, +m, -(m + 1), +(m + 1),
+    ..., +(m + 3) (the grid's order, `trial_offsets`; speeds f0..f7) in one pass. Their tables
+    are read at offsets from four bases, t_gap[gap_neg + i + p] and t_eff[eff_neg - i + p] for
+    k = -(m + i), t_gap[gap_pos - i + p] and t_eff[eff_pos + i + p] for k = m + i, so that the
+    compiler checks the pass's stores against four table ranges (not sixteen slices), and the
+    offsets are unsigned so that no index is tested for wrapping (bounds: `_reactions`).
+    """
+    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
+    for p in range(width):
+        t = top[p]
+        b = best[p]
+        x = t_gap[gap_neg + p] + f0 * t_eff[eff_neg + p]
+        b = b + (j - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[gap_pos + p] + f1 * t_eff[eff_pos + p]
+        b = b + (j + 1 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[gap_neg + one + p] + f2 * t_eff[eff_neg - one + p]
+        b = b + (j + 2 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[gap_pos - one + p] + f3 * t_eff[eff_pos + one + p]
+        b = b + (j + 3 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[gap_neg + two + p] + f4 * t_eff[eff_neg - two + p]
+        b = b + (j + 4 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[gap_pos - two + p] + f5 * t_eff[eff_pos + two + p]
+        b = b + (j + 5 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[gap_neg + three + p] + f6 * t_eff[eff_neg - three + p]
+        b = b + (j + 6 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[gap_pos - three + p] + f7 * t_eff[eff_pos + three + p]
+        b = b + (j + 7 - b) * (x > t)
+        t = max(t, x)
+        top[p] = t
+        best[p] = b
+
+
+_fold_pairs = kernels._jit(_fold_pairs_py, _nrt=False, inline="always")
+
+
 def _beats_py(m, b, m2, b2):
     """Whether the running argmax (m2, b2) goes before (m, b) in numpy's argmax order: a NaN
     before any number (the first NaN wins), then the greater value, then the lower index."""
@@ -266,7 +310,7 @@ _response_payoffs = kernels._jit(_response_payoffs_py, _nrt=False, inline="alway
 
 
 def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shifts,
-                  k, k_max, rank, direct, c, t_gap, t_eff, memo, u, scratch, cols, reaction):
+                  k, k_max, rank, paired, direct, c, t_gap, t_eff, memo, u, scratch, cols, reaction):
     """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
 
     U_f(a, c) = w_s R_safety(d) + P_c(d) + w_e R_eff(c / v_avg), d = gap_f + (a - c) h, v_avg =
@@ -306,8 +350,9 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     # order, and each a keeps its running maximum (`top`) in its own lane. The c come in grid
     # order, so only a strictly greater value replaces the maximum: the first maximum in grid
     # order, numpy's argmax (a branch-free select, which the compiler vectorises over p). The
-    # feasible c (-inf never wins; all -inf: argmax 0, which `best` holds) are folded four at a
-    # time (`_fold_four`), in grid order.
+    # feasible c (-inf never wins; all -inf: argmax 0, which `best` holds) are folded in grid
+    # order: eight at a time where they are eight in a row of the grid (`_fold_pairs`; all of
+    # them but k = 0 when every follower trial is feasible), else four (`_fold_four`).
     # The folds run over `width` = size rounded up to a multiple of 4 leader trials (vector
     # lanes): no scalar remainder a pass; the lanes past size read the tables' zero padding
     # (`scratch`) and are never read back.
@@ -320,6 +365,21 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
         cols[count] = j
         count += feasible[f, j]
     g = 0
+    if paired and count > 0 and cols[0] == 0:  # k = 0 alone: the pairs -m, +m from g = 1
+        _fold_column(t_gap[k_max:k_max + width], t_eff[k_max:k_max + width], trials[f, 0], 0,
+                     top, best)
+        g = 1
+    # Eight feasible trials in a row of the grid, from k = -m (odd j = 2m - 1 when `paired`):
+    # -m, +m, ..., -(m + 3), +(m + 3), folded by `_fold_pairs`; the rest as below.
+    wide = np.uint64(width)
+    while paired and g + 7 < count and cols[g] % 2 == 1 and cols[g + 7] == cols[g] + 7:
+        j = cols[g]
+        m = -k[j]
+        gap_neg, gap_pos = np.uint64(k_max + m), np.uint64(k_max - m)  # 2 k_max - q of -m, +m
+        _fold_pairs(t_gap, t_eff, gap_neg, gap_pos, gap_pos, gap_neg, trials[f, j],
+                    trials[f, j + 1], trials[f, j + 2], trials[f, j + 3], trials[f, j + 4],
+                    trials[f, j + 5], trials[f, j + 6], trials[f, j + 7], j, wide, top, best)
+        g += 8
     while g + 3 < count:
         j0, j1, j2, j3 = cols[g], cols[g + 1], cols[g + 2], cols[g + 3]
         q0, q1, q2, q3 = k[j0] + k_max, k[j1] + k_max, k[j2] + k_max, k[j3] + k_max
@@ -358,6 +418,7 @@ class StackelbergConstants(NamedTuple):
     grid_k: np.ndarray  # (K,) trial j is v + grid_k[j] * evolution.trial_step
     k_max: int  # round(trial_range / trial_step)
     rank: np.ndarray  # (K,) grid index of the trial of k = q - k_max
+    paired: bool  # grid_k is 0, -1, +1, -2, +2, ... (trial j = 2m - 1 is k = -m, 2m is +m)
     direct: bool  # evaluate every follower table cell by cell (tests; the same results)
 
 
@@ -367,10 +428,12 @@ def constants(config: Config, direct: bool = False) -> StackelbergConstants:
     shifts, k, k_max = lattice(config)
     rank = np.empty(k.size, dtype=np.int64)
     rank[k + k_max] = np.arange(k.size)
+    m = (np.arange(k.size) + 1) // 2
+    paired = k.size == 2 * k_max + 1 and bool((k == np.where(np.arange(k.size) % 2, -m, m)).all())
     return StackelbergConstants(
         payoff_constants(config),
         np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step)), float(dyn.v_min),
-        float(dyn.v_max), shifts, k, int(k_max), rank, bool(direct))
+        float(dyn.v_max), shifts, k, int(k_max), rank, paired, bool(direct))
 
 
 def _scratch_py(n, size, n_shifts):
@@ -452,7 +515,7 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
             continue
         rest = (total - v[i]) - v[f]  # everyone but the pair, at current speeds
         _reactions(trials, feasible, i, f, rest, nf, w_s, 1.0, gap, leader, v, k.shifts,
-                   k.grid_k, k.k_max, k.rank, k.direct, c, t_gap, t_eff, memo, u, best, cols,
+                   k.grid_k, k.k_max, k.rank, k.paired, k.direct, c, t_gap, t_eff, memo, u, best, cols,
                    reaction[i])
         # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed. The
         # reactions' speeds are gathered first (into u), so that the payoffs vectorise.
