@@ -146,6 +146,50 @@ def _fold_four_py(g0, e0, f0, j0, g1, e1, f1, j1, g2, e2, f2, j2, g3, e3, f3, j3
 _fold_four = kernels._jit(_fold_four_py, _nrt=False, inline="always")
 
 
+def _fold_first_py(t_gap, t_eff, mid, f0, f1, f2, f3, f4, f5, f6, f7, f8, width, top, best):
+    """The first pass of the fold (`_reactions`): the follower trials j = 0..8, k = 0, -1, +1,
+    ..., -4, +4 (speeds f0..f8), from the running maximum's start (-inf, trial 0), into top and
+    best, which it does not read. Their tables are t_gap[mid - k + p] and t_eff[mid + k + p] (mid
+    = k_max): two ranges for the compiler to check the stores against."""
+    one, two, three, four = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
+    lo = mid - four  # offsets from the lowest, so that none can wrap
+    for p in range(width):
+        t = -np.inf
+        b = 0
+        x = t_gap[lo + four + p] + f0 * t_eff[lo + four + p]
+        b = b + (0 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + four + one + p] + f1 * t_eff[lo + four - one + p]
+        b = b + (1 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + four - one + p] + f2 * t_eff[lo + four + one + p]
+        b = b + (2 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + four + two + p] + f3 * t_eff[lo + two + p]
+        b = b + (3 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + two + p] + f4 * t_eff[lo + four + two + p]
+        b = b + (4 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + four + three + p] + f5 * t_eff[lo + one + p]
+        b = b + (5 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + one + p] + f6 * t_eff[lo + four + three + p]
+        b = b + (6 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + four + four + p] + f7 * t_eff[lo + p]
+        b = b + (7 - b) * (x > t)
+        t = max(t, x)
+        x = t_gap[lo + p] + f8 * t_eff[lo + four + four + p]
+        b = b + (8 - b) * (x > t)
+        t = max(t, x)
+        top[p] = t
+        best[p] = b
+
+
+_fold_first = kernels._jit(_fold_first_py, _nrt=False, inline="always")
+
+
 def _fold_pairs_py(t_gap, t_eff, gap_neg, gap_pos, eff_neg, eff_pos, f0, f1, f2, f3, f4, f5,
                    f6, f7, j, width, top, best):
     """`_fold_four` of the eight follower trials j, ..., j + 7 of k = -m, +m, -(m + 1), +(m + 1),
@@ -188,6 +232,71 @@ def _fold_pairs_py(t_gap, t_eff, gap_neg, gap_pos, eff_neg, eff_pos, f0, f1, f2,
 
 
 _fold_pairs = kernels._jit(_fold_pairs_py, _nrt=False, inline="always")
+
+
+def _fold_side_py(t_gap, t_eff, up, down, gap_up, f0, f1, f2, f3, f4, f5, f6, f7, j, width,
+                  top, best):
+    """`_fold_pairs` of eight follower trials of one side of the grid, k = -(m + i) (gap_up: the
+    tables at t_gap[up + i + p], t_eff[down - i + p]) or k = m + i (at t_gap[down - i + p],
+    t_eff[up + i + p]), i = 0..7, j, j + 2, ..., j + 14 in the grid (speeds f0..f7): where the
+    other side is infeasible. gap_up is a constant where called (one loop each)."""
+    one, two, three, four = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
+    five, six, seven = np.uint64(5), np.uint64(6), np.uint64(7)
+    at_up, at_down = (t_gap, t_eff) if gap_up else (t_eff, t_gap)
+    for p in range(width):
+        t = top[p]
+        b = best[p]
+        x = _cell(at_up[up + p], at_down[down + p], f0, gap_up)
+        b = b + (j - b) * (x > t)
+        t = max(t, x)
+        x = _cell(at_up[up + one + p], at_down[down - one + p], f1, gap_up)
+        b = b + (j + 2 - b) * (x > t)
+        t = max(t, x)
+        x = _cell(at_up[up + two + p], at_down[down - two + p], f2, gap_up)
+        b = b + (j + 4 - b) * (x > t)
+        t = max(t, x)
+        x = _cell(at_up[up + three + p], at_down[down - three + p], f3, gap_up)
+        b = b + (j + 6 - b) * (x > t)
+        t = max(t, x)
+        x = _cell(at_up[up + four + p], at_down[down - four + p], f4, gap_up)
+        b = b + (j + 8 - b) * (x > t)
+        t = max(t, x)
+        x = _cell(at_up[up + five + p], at_down[down - five + p], f5, gap_up)
+        b = b + (j + 10 - b) * (x > t)
+        t = max(t, x)
+        x = _cell(at_up[up + six + p], at_down[down - six + p], f6, gap_up)
+        b = b + (j + 12 - b) * (x > t)
+        t = max(t, x)
+        x = _cell(at_up[up + seven + p], at_down[down - seven + p], f7, gap_up)
+        b = b + (j + 14 - b) * (x > t)
+        t = max(t, x)
+        top[p] = t
+        best[p] = b
+
+
+_fold_side = kernels._jit(_fold_side_py, _nrt=False, inline="always")
+
+
+def _cell_py(at_up, at_down, ft, gap_up):
+    """A cell T_gap + ft * T_eff from the two reads of `_fold_side` (T_gap the one at up + i
+    when gap_up, else the one at down - i)."""
+    return at_up + ft * at_down if gap_up else at_down + ft * at_up
+
+
+_cell = kernels._jit(_cell_py, _nrt=False, inline="always")
+
+
+def _clear_py(feasible, f, m, k_max):
+    """(whether every k <= -m, whether every k >= m) of the follower f's trials is infeasible
+    (the grid's order `paired`: k = -m is trial 2m - 1, +m is 2m)."""
+    neg, pos = True, True
+    for mm in range(m, k_max + 1):
+        neg = neg & (not feasible[f, 2 * mm - 1])
+        pos = pos & (not feasible[f, 2 * mm])
+    return neg, pos
+
+
+_clear = kernels._jit(_clear_py, _nrt=False, inline="always")
 
 
 def _beats_py(m, b, m2, b2):
@@ -309,8 +418,22 @@ def _response_payoffs_py(trials, feasible, i, gap_i, ahead, others, n, c, out):
 _response_payoffs = kernels._jit(_response_payoffs_py, _nrt=False, inline="always")
 
 
+def _pairs_from_py(t_gap, t_eff, ft, m, k_max, width, top, best):
+    """`_fold_pairs` of k = -m, +m, ..., -(m + 3), +(m + 3) (trials j = 2m - 1 .., speeds ft);
+    returns the next m."""
+    j = 2 * m - 1
+    gap_neg, gap_pos = np.uint64(k_max + m), np.uint64(k_max - m)  # 2 k_max - q of -m, +m
+    _fold_pairs(t_gap, t_eff, gap_neg, gap_pos, gap_pos, gap_neg, ft[j], ft[j + 1], ft[j + 2],
+                ft[j + 3], ft[j + 4], ft[j + 5], ft[j + 6], ft[j + 7], j, width, top, best)
+    return m + 4
+
+
+_pairs_from = kernels._jit(_pairs_from_py, _nrt=False, inline="always")
+
+
 def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shifts,
-                  k, k_max, rank, paired, direct, c, t_gap, t_eff, memo, u, scratch, cols, reaction):
+                  k, k_max, rank, paired, direct, c, t_gap, t_eff, memo, u, scratch, cols, ft,
+                  reaction):
     """The follower f's predicted reaction c*(a) (into reaction[a]) to each trial a of leader i.
 
     U_f(a, c) = w_s R_safety(d) + P_c(d) + w_e R_eff(c / v_avg), d = gap_f + (a - c) h, v_avg =
@@ -320,8 +443,8 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     order and every leader trial's running maximum is independent of the others'. Otherwise (f
     follows another vehicle, whose current speed it then reacts to, or some mean speed is 0)
     `_payoff` cell by cell (`direct`, also forced by the caller). -inf for the follower's
-    infeasible trials; v is the run's current speeds; u, scratch and cols hold K (+3), memo the
-    lattice's (`_lattice`).
+    infeasible trials; v is the run's current speeds; u, scratch, cols and ft hold K (+3), memo
+    the lattice's (`_lattice`).
     """
     size = trials.shape[1]
     v_i, v_f = trials[i, 0], trials[f, 0]  # index 0 is offset 0: the current speeds
@@ -351,13 +474,56 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
     # order, so only a strictly greater value replaces the maximum: the first maximum in grid
     # order, numpy's argmax (a branch-free select, which the compiler vectorises over p). The
     # feasible c (-inf never wins; all -inf: argmax 0, which `best` holds) are folded in grid
-    # order: eight at a time where they are eight in a row of the grid (`_fold_pairs`; all of
-    # them but k = 0 when every follower trial is feasible), else four (`_fold_four`).
+    # order, several a pass (`_fold_first`, `_fold_pairs`, `_fold_side` on the grid's own
+    # order, `paired`; else the feasible ones listed in cols, four at a time, `_fold_four`).
     # The folds run over `width` = size rounded up to a multiple of 4 leader trials (vector
     # lanes): no scalar remainder a pass; the lanes past size read the tables' zero padding
     # (`scratch`) and are never read back.
     width = 4 * ((size + 3) // 4)
     top, best = u[:width], scratch[:width]
+    if paired:
+        # The grid's order is k = 0, -1, +1, ..., -k_max, +k_max (`StackelbergConstants.paired`).
+        # An infeasible trial is folded at speed NaN (into ft): its cells are NaN, which the
+        # strict test never takes and `max` passes over, as if not folded; and folding a trial
+        # a second time changes nothing (no cell exceeds the maximum it is in), so the last
+        # pass of a kind may overlap the one before. j = 0..8 by `_fold_first`, then the pairs
+        # -m, +m by `_fold_pairs` while both are feasible, then the one side left by
+        # `_fold_side` where the other side is infeasible from there on, else pairs to the end.
+        for j in range(size):
+            ft[j] = trials[f, j] if feasible[f, j] else np.nan
+        wide = np.uint64(width)  # unsigned: no index tested for wrapping
+        _fold_first(t_gap, t_eff, np.uint64(k_max), ft[0], ft[1], ft[2], ft[3], ft[4], ft[5],
+                    ft[6], ft[7], ft[8], wide, top, best)
+        m = 5
+        while m <= k_max and feasible[f, 2 * m - 1] and feasible[f, 2 * m]:
+            m = _pairs_from(t_gap, t_eff, ft, min(m, k_max - 3), k_max, wide, top, best)
+        if m <= k_max:
+            neg, pos = _clear(feasible, f, m, k_max)
+            if neg and pos:
+                pass
+            elif pos and k_max >= 8:
+                while m <= k_max:
+                    m0 = min(m, k_max - 7)
+                    j0 = 2 * m0 - 1
+                    _fold_side(t_gap, t_eff, np.uint64(k_max + m0), np.uint64(k_max - m0), True,
+                               ft[j0], ft[j0 + 2], ft[j0 + 4], ft[j0 + 6], ft[j0 + 8],
+                               ft[j0 + 10], ft[j0 + 12], ft[j0 + 14], j0, wide, top, best)
+                    m = m0 + 8
+            elif neg and k_max >= 8:
+                while m <= k_max:
+                    m0 = min(m, k_max - 7)
+                    j0 = 2 * m0
+                    _fold_side(t_gap, t_eff, np.uint64(k_max + m0), np.uint64(k_max - m0), False,
+                               ft[j0], ft[j0 + 2], ft[j0 + 4], ft[j0 + 6], ft[j0 + 8],
+                               ft[j0 + 10], ft[j0 + 12], ft[j0 + 14], j0, wide, top, best)
+                    m = m0 + 8
+            else:
+                while m <= k_max:
+                    m = _pairs_from(t_gap, t_eff, ft, min(m, k_max - 3), k_max, wide, top,
+                                    best)
+        for p in range(size):
+            reaction[rank[p]] = best[p]
+        return
     top[:] = -np.inf
     best[:] = 0
     count = 0
@@ -365,21 +531,6 @@ def _reactions_py(trials, feasible, i, f, rest, n, w_s, w_e, gap, leader, v, shi
         cols[count] = j
         count += feasible[f, j]
     g = 0
-    if paired and count > 0 and cols[0] == 0:  # k = 0 alone: the pairs -m, +m from g = 1
-        _fold_column(t_gap[k_max:k_max + width], t_eff[k_max:k_max + width], trials[f, 0], 0,
-                     top, best)
-        g = 1
-    # Eight feasible trials in a row of the grid, from k = -m (odd j = 2m - 1 when `paired`):
-    # -m, +m, ..., -(m + 3), +(m + 3), folded by `_fold_pairs`; the rest as below.
-    wide = np.uint64(width)
-    while paired and g + 7 < count and cols[g] % 2 == 1 and cols[g + 7] == cols[g] + 7:
-        j = cols[g]
-        m = -k[j]
-        gap_neg, gap_pos = np.uint64(k_max + m), np.uint64(k_max - m)  # 2 k_max - q of -m, +m
-        _fold_pairs(t_gap, t_eff, gap_neg, gap_pos, gap_pos, gap_neg, trials[f, j],
-                    trials[f, j + 1], trials[f, j + 2], trials[f, j + 3], trials[f, j + 4],
-                    trials[f, j + 5], trials[f, j + 6], trials[f, j + 7], j, wide, top, best)
-        g += 8
     while g + 3 < count:
         j0, j1, j2, j3 = cols[g], cols[g + 1], cols[g + 2], cols[g + 3]
         q0, q1, q2, q3 = k[j0] + k_max, k[j1] + k_max, k[j2] + k_max, k[j3] + k_max
@@ -418,7 +569,7 @@ class StackelbergConstants(NamedTuple):
     grid_k: np.ndarray  # (K,) trial j is v + grid_k[j] * evolution.trial_step
     k_max: int  # round(trial_range / trial_step)
     rank: np.ndarray  # (K,) grid index of the trial of k = q - k_max
-    paired: bool  # grid_k is 0, -1, +1, -2, +2, ... (trial j = 2m - 1 is k = -m, 2m is +m)
+    paired: bool  # grid_k is 0, -1, +1, ..., -k_max, +k_max (j = 2m - 1 is k = -m), k_max >= 4
     direct: bool  # evaluate every follower table cell by cell (tests; the same results)
 
 
@@ -429,7 +580,8 @@ def constants(config: Config, direct: bool = False) -> StackelbergConstants:
     rank = np.empty(k.size, dtype=np.int64)
     rank[k + k_max] = np.arange(k.size)
     m = (np.arange(k.size) + 1) // 2
-    paired = k.size == 2 * k_max + 1 and bool((k == np.where(np.arange(k.size) % 2, -m, m)).all())
+    paired = k_max >= 4 and k.size == 2 * k_max + 1 and bool(
+        (k == np.where(np.arange(k.size) % 2, -m, m)).all())
     return StackelbergConstants(
         payoff_constants(config),
         np.ascontiguousarray(trial_offsets(ev.trial_range, ev.trial_step)), float(dyn.v_min),
@@ -440,14 +592,15 @@ def _scratch_py(n, size, n_shifts):
     """The working arrays of `decide_run` for runs of n vehicles, `size` trials and `n_shifts`
     lattice shifts: make them once (per batch, or per block of steps) and hand them to every
     call. After a call, work[9:13] hold the run's pair games (see `decide_run`); work[13] is
-    the follower trials `_reactions` folds, work[14] its `_lattice` memo. The lattice tables and the folds' running maxima
-    are padded by 3 (zeros) for folds over whole vectors (`_reactions`)."""
+    the follower trials `_reactions` folds, work[14] its `_lattice` memo, work[15] their
+    speeds. The lattice tables and the folds' running maxima are padded by 3 (zeros) for folds
+    over whole vectors (`_reactions`)."""
     stack, values = kernels.pairwise_scratch()
     return (np.empty((n, size)), np.empty((n, size), dtype=np.bool_), np.zeros(n_shifts + 3),
             np.zeros(n_shifts + 3), np.empty(size + 3), np.empty(size + 3, dtype=np.int64),
             np.empty(n, dtype=np.bool_), stack, values,
             np.empty(n), np.empty(n), np.empty((n, size)), np.empty((n, size), dtype=np.int64),
-            np.empty(size, dtype=np.int64), np.empty(3))
+            np.empty(size, dtype=np.int64), np.empty(3), np.empty(size))
 
 
 scratch = kernels._jit(_scratch_py)
@@ -486,7 +639,7 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
     pairs solved.
     """
     (trials, feasible, t_gap, t_eff, u, best, solve, stack, values, leader_speed, predicted,
-     u_leader, reaction, cols, memo) = work
+     u_leader, reaction, cols, memo, ft) = work
     n = v.size
     size = k.offsets.size
     nf = float(n)
@@ -515,8 +668,8 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
             continue
         rest = (total - v[i]) - v[f]  # everyone but the pair, at current speeds
         _reactions(trials, feasible, i, f, rest, nf, w_s, 1.0, gap, leader, v, k.shifts,
-                   k.grid_k, k.k_max, k.rank, k.paired, k.direct, c, t_gap, t_eff, memo, u, best, cols,
-                   reaction[i])
+                   k.grid_k, k.k_max, k.rank, k.paired, k.direct, c, t_gap, t_eff, memo, u, best,
+                   cols, ft, reaction[i])
         # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed. The
         # reactions' speeds are gathered first (into u), so that the payoffs vectorise.
         ahead = v[leader[i]] if leader[i] >= 0 else 0.0
