@@ -314,17 +314,19 @@ def _argmax_py(u, size):
     """numpy's argmax of u[:size] (nash._argmax: the first maximum, or the first NaN), as four
     interleaved searches (trials 1, 5, 9, ...; 2, 6, ...; ...) each keeping its own first
     maximum or first NaN, then the first of the four in numpy's order (`_beats`): a quarter of
-    the one search's chain of dependent compares (as kernels._first_best)."""
+    the one search's chain of dependent compares (as kernels._first_best). The tests are
+    bitwise (`|`, `&`), not `or` and `and`, so that they compile to selects, not branches (the
+    winner's place is unpredictable)."""
     m0, b0 = u[0], 0
     m1, m2, m3 = -np.inf, -np.inf, -np.inf
     b1, b2, b3 = size, size, size
     k = 1
     while k + 3 < size:
         x0, x1, x2, x3 = u[k], u[k + 1], u[k + 2], u[k + 3]
-        c0 = x0 > m0 or (x0 != x0 and m0 == m0)
-        c1 = x1 > m1 or (x1 != x1 and m1 == m1)
-        c2 = x2 > m2 or (x2 != x2 and m2 == m2)
-        c3 = x3 > m3 or (x3 != x3 and m3 == m3)
+        c0 = (x0 > m0) | ((x0 != x0) & (m0 == m0))
+        c1 = (x1 > m1) | ((x1 != x1) & (m1 == m1))
+        c2 = (x2 > m2) | ((x2 != x2) & (m2 == m2))
+        c3 = (x3 > m3) | ((x3 != x3) & (m3 == m3))
         m0, b0 = (x0 if c0 else m0), (k if c0 else b0)
         m1, b1 = (x1 if c1 else m1), (k + 1 if c1 else b1)
         m2, b2 = (x2 if c2 else m2), (k + 2 if c2 else b2)
@@ -332,7 +334,7 @@ def _argmax_py(u, size):
         k += 4
     while k < size:
         x0 = u[k]
-        c0 = x0 > m0 or (x0 != x0 and m0 == m0)
+        c0 = (x0 > m0) | ((x0 != x0) & (m0 == m0))
         m0, b0 = (x0 if c0 else m0), (k if c0 else b0)
         k += 1
     if _beats(m0, b0, m1, b1):
@@ -399,8 +401,8 @@ def _leader_payoffs_py(trials, feasible, i, gap_i, ahead, rest, follow, n, c, ou
     (`_lattice`)."""
     for a in range(out.size):
         t = trials[i, a]
-        out[a] = _payoff(gap_i, ahead, t, ((rest + t) + follow[a]) / n, 1.0, 1.0, c) \
-            if feasible[i, a] else -np.inf
+        x = _payoff(gap_i, ahead, t, ((rest + t) + follow[a]) / n, 1.0, 1.0, c)
+        out[a] = x if feasible[i, a] else -np.inf
 
 
 _leader_payoffs = kernels._jit(_leader_payoffs_py, _nrt=False, inline="always")
@@ -411,8 +413,8 @@ def _response_payoffs_py(trials, feasible, i, gap_i, ahead, others, n, c, out):
     their speeds; mean speed (others + j) / n; -inf if infeasible), as `_leader_payoffs`."""
     for j in range(out.size):
         t = trials[i, j]
-        out[j] = _payoff(gap_i, ahead, t, (others + t) / n, 1.0, 1.0, c) \
-            if feasible[i, j] else -np.inf
+        x = _payoff(gap_i, ahead, t, (others + t) / n, 1.0, 1.0, c)
+        out[j] = x if feasible[i, j] else -np.inf
 
 
 _response_payoffs = kernels._jit(_response_payoffs_py, _nrt=False, inline="always")
@@ -577,7 +579,7 @@ def constants(config: Config, direct: bool = False) -> StackelbergConstants:
     """The constants of `decide_run` under `config`."""
     ev, dyn = config.evolution, config.dynamics
     shifts, k, k_max = lattice(config)
-    rank = np.empty(k.size, dtype=np.int64)
+    rank = np.empty(k.size, dtype=np.uint64)  # unsigned: no index tested for wrapping
     rank[k + k_max] = np.arange(k.size)
     m = (np.arange(k.size) + 1) // 2
     paired = k_max >= 4 and k.size == 2 * k_max + 1 and bool(
@@ -673,8 +675,8 @@ def _decide_run_py(v, s, lane, target_lane, leader, follower, gap, gap_behind, c
         # The leader's true payoff at (a, c*(a)); its own leader keeps the current speed. The
         # reactions' speeds are gathered first (into u), so that the payoffs vectorise.
         ahead = v[leader[i]] if leader[i] >= 0 else 0.0
-        for a in range(size):
-            u[a] = trials[f, reaction[i, a]]
+        for a in range(size):  # reactions are grid indices, >= 0: unsigned, no test of wrapping
+            u[a] = trials[f, np.uint64(reaction[i, a])]
         if n == 4:
             _leader_payoffs(trials, feasible, i, gap[i], ahead, rest, u, 4.0, c, u_leader[i])
         else:
