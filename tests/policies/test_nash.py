@@ -228,3 +228,19 @@ def test_simulation_records_convergence():
     assert steps.nash_converged.isin([0.0, 1.0]).all()
     assert (steps.nash_iterations >= 1).all()
     assert (results.trajectories.decision[results.trajectories.step > 0] == "best_response").all()
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 4, 5, 8, 9, 21, 41, 44])
+def test_argmax_is_numpys_with_ties_infinities_and_nans(size):
+    """The deciders' four-chain argmax (nash._argmax, also Stackelberg's) picks numpy's index:
+    the first maximum, or the first NaN, on values drawn from a few levels so that ties,
+    -inf, +inf and NaN land in every chain and at every position."""
+    rng = np.random.default_rng(size)
+    levels = np.array([-np.inf, -1.0, 0.0, 2.5, np.inf, np.nan])
+    for _ in range(400):
+        u = np.concatenate([levels[rng.integers(0, levels.size, size)], rng.normal(size=3)])
+        for p in (0.0, 0.3):  # without NaN, then with some
+            values = np.where(rng.random(u.size) < p, np.nan, np.where(np.isnan(u), 0.0, u))
+            expected = int(np.argmax(values[:size]))
+            assert nash._argmax(values, size) == expected
+            assert nash._argmax_py(values, size) == expected

@@ -85,8 +85,8 @@ _payoff = kernels._jit(_payoff_py, _nrt=False, inline="always")
 
 
 def _argmax_py(u, size):
-    """numpy's argmax of u[:size]: the first maximum, or the first NaN. Branch-free (selects),
-    as the winner's position is unpredictable."""
+    """numpy's argmax of u[:size]: the first maximum, or the first NaN (Nash's and Stackelberg's
+    deciders). Branch-free (selects), as the winner's position is unpredictable."""
     best = 0
     top = u[0]
     for k in range(1, size):

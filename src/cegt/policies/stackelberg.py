@@ -44,6 +44,7 @@ from ..rewards import contact_at, efficiency_at, predicted_gap_at, safety_at
 from .base import Decision, DecisionKind, Observation, register, trial_offsets
 from .nash import (
     PayoffConstants,
+    _argmax,
     _fill_grid,
     _payoff,
     batch_arrays,
@@ -297,56 +298,6 @@ def _clear_py(feasible, f, m, k_max):
 
 
 _clear = kernels._jit(_clear_py, _nrt=False, inline="always")
-
-
-def _beats_py(m, b, m2, b2):
-    """Whether the running argmax (m2, b2) goes before (m, b) in numpy's argmax order: a NaN
-    before any number (the first NaN wins), then the greater value, then the lower index."""
-    if m2 != m2:
-        return m != m and b2 < b or m == m
-    return m == m and (m2 > m or (m2 == m and b2 < b))
-
-
-_beats = kernels._jit(_beats_py, _nrt=False, inline="always")
-
-
-def _argmax_py(u, size):
-    """numpy's argmax of u[:size] (nash._argmax: the first maximum, or the first NaN), as four
-    interleaved searches (trials 1, 5, 9, ...; 2, 6, ...; ...) each keeping its own first
-    maximum or first NaN, then the first of the four in numpy's order (`_beats`): a quarter of
-    the one search's chain of dependent compares (as kernels._first_best). The tests are
-    bitwise (`|`, `&`), not `or` and `and`, so that they compile to selects, not branches (the
-    winner's place is unpredictable)."""
-    m0, b0 = u[0], 0
-    m1, m2, m3 = -np.inf, -np.inf, -np.inf
-    b1, b2, b3 = size, size, size
-    k = 1
-    while k + 3 < size:
-        x0, x1, x2, x3 = u[k], u[k + 1], u[k + 2], u[k + 3]
-        c0 = (x0 > m0) | ((x0 != x0) & (m0 == m0))
-        c1 = (x1 > m1) | ((x1 != x1) & (m1 == m1))
-        c2 = (x2 > m2) | ((x2 != x2) & (m2 == m2))
-        c3 = (x3 > m3) | ((x3 != x3) & (m3 == m3))
-        m0, b0 = (x0 if c0 else m0), (k if c0 else b0)
-        m1, b1 = (x1 if c1 else m1), (k + 1 if c1 else b1)
-        m2, b2 = (x2 if c2 else m2), (k + 2 if c2 else b2)
-        m3, b3 = (x3 if c3 else m3), (k + 3 if c3 else b3)
-        k += 4
-    while k < size:
-        x0 = u[k]
-        c0 = (x0 > m0) | ((x0 != x0) & (m0 == m0))
-        m0, b0 = (x0 if c0 else m0), (k if c0 else b0)
-        k += 1
-    if _beats(m0, b0, m1, b1):
-        m0, b0 = m1, b1
-    if _beats(m2, b2, m3, b3):
-        m2, b2 = m3, b3
-    if _beats(m0, b0, m2, b2):
-        b0 = b2
-    return b0
-
-
-_argmax = kernels._jit(_argmax_py, _nrt=False, inline="always")
 
 
 def _safety_table_py(f_gap, v_i, v_f, w_s, shifts, c, t_gap):
