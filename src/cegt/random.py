@@ -291,6 +291,16 @@ _exp = jit(exp_arithmetic, inline="always")
 _cos_2pi = jit(cos_2pi, inline="always")
 
 
+def _normal_of_py(key):
+    """`normal` of a vehicle whose hash chain so far is `key` (see _draw_of): `box_muller` of its
+    draws 0 and 1, with the compiled log and cos."""
+    u1, u2 = _draw_of(key, 0), _draw_of(key, 1)
+    return np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)
+
+
+_normal_of = jit(_normal_of_py, inline="always")
+
+
 def _normal_grid(head, runs, steps, n, out):
     """`normal` on the (steps, runs, vehicles) grid `out`, from `head` (stream_head).
     Two passes over one array: each vehicle's hash key (_grid_keys), then its two uniforms and
@@ -298,8 +308,7 @@ def _normal_grid(head, runs, steps, n, out):
     keys = out.reshape(-1).view(np.uint64)
     _grid_keys_compiled(head, runs, steps, n, keys)
     for k in range(keys.size):  # in place, so the loop reads and writes one array
-        u1, u2 = _draw_of(keys[k], 0), _draw_of(keys[k], 1)
-        keys[k] = np.float64(np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)).view(np.uint64)
+        keys[k] = np.float64(_normal_of(keys[k])).view(np.uint64)
     return out
 
 
@@ -332,9 +341,7 @@ def _normal_rows(head, runs, steps, n, out):
     for b in range(runs.size):
         stream = _run_stream(head, runs[b], steps[b])
         for i in range(n):
-            key = _link(stream, i)
-            u1, u2 = _draw_of(key, 0), _draw_of(key, 1)
-            out[b, i] = np.sqrt(-2.0 * _log(1.0 - u1)) * _cos_2pi(u2)
+            out[b, i] = _normal_of(_link(stream, i))
     return out
 
 
